@@ -23,6 +23,7 @@
 
 pub mod clock;
 pub mod config;
+pub mod echo;
 pub mod error;
 pub mod health;
 pub mod keys;

@@ -322,7 +322,10 @@ impl LatencyMonitor {
         info!(site = %local, "latency monitor running");
         let mut ping_tick = tokio::time::interval(Duration::from_millis(self.config.ping_period_ms.max(1)));
         ping_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-        let mut stats_tick = tokio::time::interval(Duration::from_millis(self.config.stats_period_ms.max(1)));
+        // The first evaluation waits one period, so that a peer still connecting is not
+        // reported as silent.
+        let stats_period = Duration::from_millis(self.config.stats_period_ms.max(1));
+        let mut stats_tick = tokio::time::interval_at(tokio::time::Instant::now() + stats_period, stats_period);
         stats_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut ping_id = 0u64;
         let mut was_degraded = false;

@@ -1,0 +1,57 @@
+//! `teleop demo`: the whole system in simulation on loopback, with no router and no config
+//! file. Both sites run in this process, each with its own zenoh session, joined over TCP on
+//! 127.0.0.1 (an ephemeral port), so every message really crosses a link.
+
+use std::time::Duration;
+
+use anyhow::Context as _;
+use teleop_bus::{Bus, Site, free_loopback_port};
+
+use crate::{
+    cli::DemoArgs,
+    commands::{latency::format_link, site},
+    config::TeleopConfig,
+    runtime,
+};
+
+pub fn run(args: DemoArgs) -> anyhow::Result<()> {
+    let rt = runtime::build_runtime()?;
+    rt.block_on(async move {
+        let port = free_loopback_port().context("finding a free loopback port")?;
+        let config = TeleopConfig::loopback(port);
+        let shutdown = runtime::shutdown_on_signal(args.duration);
+
+        let follower_bus = Bus::open(Site::Follower, &config.follower.bus).await.context("opening the follower bus")?;
+        let leader_bus = Bus::open(Site::Leader, &config.leader.bus).await.context("opening the leader bus")?;
+        let follower = site::start(Site::Follower, &config.follower, follower_bus, &[], &shutdown)?;
+        let leader = site::start(Site::Leader, &config.leader, leader_bus, &[], &shutdown)?;
+
+        println!("teleop demo: the whole system on loopback (Ctrl-C to stop)");
+        println!("  link      follower listens on tcp/127.0.0.1:{port}, leader connects");
+        println!("  follower  {}", follower.services.join(", "));
+        println!("  leader    {}", leader.services.join(", "));
+        println!("  watch it  teleop latency -e tcp/127.0.0.1:{port}");
+
+        let monitor = leader.monitor.clone();
+        let period = Duration::from_secs_f64(args.status_period.max(0.1));
+        let mut tick = tokio::time::interval(period);
+        tick.tick().await;
+        loop {
+            tokio::select! {
+                () = shutdown.wait() => break,
+                _ = tick.tick() => {
+                    if let Some(m) = &monitor {
+                        println!("  {}", format_link(&m.link(Site::Follower)));
+                    }
+                }
+            }
+        }
+        if let Some(m) = &monitor {
+            println!("final   {}", format_link(&m.link(Site::Follower)));
+        }
+        leader.join().await?;
+        follower.join().await?;
+        println!("teleop demo: stopped cleanly");
+        Ok(())
+    })
+}

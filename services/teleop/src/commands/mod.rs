@@ -1,0 +1,21 @@
+//! One module per subcommand. Each exposes `run(args)`; this module only dispatches.
+
+mod bench_latency;
+mod demo;
+mod latency;
+mod site;
+mod up;
+
+use crate::cli::{BenchCommand, Cli, Command};
+
+pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Demo(args) => demo::run(args),
+        Command::Up(args) => up::run_up(args),
+        Command::Run(args) => up::run_one(args),
+        Command::Latency(args) => latency::run(args),
+        Command::Bench(bench) => match bench {
+            BenchCommand::Latency(args) => bench_latency::run(args),
+        },
+    }
+}

@@ -1,0 +1,87 @@
+//! Starting the services of a site on a bus. The one place that knows which services exist;
+//! `up`, `run` and `demo` all go through it.
+
+use anyhow::bail;
+use teleop_bus::{
+    Bus, Service, Shutdown, Site,
+    echo::EchoService,
+    monitor::{LatencyMonitor, MonitorHandle},
+};
+use tokio::task::JoinSet;
+
+use crate::config::SiteConfig;
+
+/// Services of a site in the order they start.
+pub fn default_services(site: Site) -> Vec<&'static str> {
+    match site {
+        Site::Leader => vec!["monitor"],
+        Site::Follower => vec!["monitor", "echo"],
+    }
+}
+
+/// Every service name `teleop run` accepts, per site.
+pub fn known_services(site: Site) -> Vec<&'static str> {
+    default_services(site)
+}
+
+/// The services of one site running on a bus.
+pub struct RunningSite {
+    pub site: Site,
+    pub bus: Bus,
+    pub services: Vec<String>,
+    pub monitor: Option<MonitorHandle>,
+    pub tasks: JoinSet<(String, Result<(), teleop_bus::service::ServiceError>)>,
+}
+
+fn spawn<S: Service>(tasks: &mut JoinSet<(String, Result<(), teleop_bus::service::ServiceError>)>, service: S, bus: &Bus, shutdown: &Shutdown) {
+    let name = service.name().to_owned();
+    let (bus, shutdown) = (bus.clone(), shutdown.clone());
+    tasks.spawn(async move { (name, service.run(bus, shutdown).await) });
+}
+
+/// Starts `names` (or the site's defaults when empty) on `bus`.
+pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdown: &Shutdown) -> anyhow::Result<RunningSite> {
+    let names: Vec<String> = if names.is_empty() {
+        default_services(site).into_iter().map(str::to_owned).collect()
+    } else {
+        names.to_vec()
+    };
+    let mut tasks = JoinSet::new();
+    let mut monitor = None;
+    for name in &names {
+        match name.as_str() {
+            "monitor" => {
+                let service = LatencyMonitor::new(site, config.monitor.clone());
+                monitor = Some(service.handle());
+                spawn(&mut tasks, service, &bus, shutdown);
+            }
+            "echo" if site == Site::Follower => spawn(&mut tasks, EchoService, &bus, shutdown),
+            other => bail!("unknown service '{other}' on the {site} site (known: {})", known_services(site).join(", ")),
+        }
+    }
+    Ok(RunningSite { site, bus, services: names, monitor, tasks })
+}
+
+impl RunningSite {
+    /// Waits for every service to end (after shutdown), reporting failures.
+    pub async fn join(mut self) -> anyhow::Result<()> {
+        let mut failed = Vec::new();
+        while let Some(res) = self.tasks.join_next().await {
+            match res {
+                Ok((_, Ok(()))) => {}
+                Ok((name, Err(e))) => {
+                    tracing::error!(site = %self.site, service = %name, "service failed: {e}");
+                    failed.push(name);
+                }
+                Err(e) => {
+                    tracing::error!(site = %self.site, "service task panicked: {e}");
+                    failed.push("<panicked>".into());
+                }
+            }
+        }
+        if let Err(e) = self.bus.close().await {
+            tracing::warn!(site = %self.site, "closing the bus: {e}");
+        }
+        if failed.is_empty() { Ok(()) } else { bail!("{} service(s) of the {} site failed: {}", failed.len(), self.site, failed.join(", ")) }
+    }
+}
