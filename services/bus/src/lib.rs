@@ -180,7 +180,7 @@ impl Bus {
         options: SubscribeOptions,
     ) -> Result<Subscriber<M>, BusError> {
         let key = Self::key_for(spec, options.any_site);
-        let queue = Arc::new(queue::DropOldestQueue::new(options.queue));
+        let queue = Arc::new(queue::DropOldestQueue::new(options.queue.unwrap_or(spec.qos.default_queue())));
         let q = Arc::clone(&queue);
         let receiver = self.receiver(&key, spec, options.stale_after, Box::new(move |m| q.push(m)));
         let stats = Arc::clone(&receiver.stats);

@@ -50,6 +50,15 @@ impl Qos {
         }
     }
 
+    /// Default subscriber queue length.
+    #[must_use]
+    pub const fn default_queue(self) -> usize {
+        match self {
+            Qos::Control | Qos::State => 16,
+            Qos::Bulk => 4096,
+        }
+    }
+
     #[must_use]
     pub const fn as_str(self) -> &'static str {
         match self {

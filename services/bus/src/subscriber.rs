@@ -22,7 +22,9 @@ use crate::{
 #[derive(Debug, Clone)]
 pub struct SubscribeOptions {
     /// Queue length; the oldest message is dropped (and counted) when it is full. 1 = latest.
-    pub queue: usize,
+    /// `None`: the stream's QoS decides ([`crate::Qos::default_queue`]): short for control
+    /// and state, where only fresh data matters, long for bulk, where nothing may be lost.
+    pub queue: Option<usize>,
     /// Subscribe to the stream as published by every site (`teleop/*/…`).
     pub any_site: bool,
     /// After this long without a message the stream is reported stale.
@@ -31,7 +33,7 @@ pub struct SubscribeOptions {
 
 impl Default for SubscribeOptions {
     fn default() -> Self {
-        Self { queue: 64, any_site: false, stale_after: None }
+        Self { queue: None, any_site: false, stale_after: None }
     }
 }
 
@@ -39,12 +41,12 @@ impl SubscribeOptions {
     /// Only the newest message matters (commands, state).
     #[must_use]
     pub fn latest() -> Self {
-        Self { queue: 1, ..Self::default() }
+        Self { queue: Some(1), ..Self::default() }
     }
 
     #[must_use]
     pub fn queue(mut self, n: usize) -> Self {
-        self.queue = n;
+        self.queue = Some(n);
         self
     }
 
