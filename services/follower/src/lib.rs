@@ -1,0 +1,12 @@
+//! # teleop-follower: the services of the follower site
+//!
+//! The robot side of the system: the GP shape estimator ([`gp_estimator`]) today; arm
+//! control (IK and safety in front of the UR5 driver), hand control (in front of the Allegro
+//! driver) and the contact detector (tactile frames + forward kinematics → contact points)
+//! join it here as they are written.
+//!
+//! Each service is a value implementing [`teleop_bus::Service`]; the `teleop` binary builds
+//! them from the `[follower]` section of the configuration file. Services here must never
+//! talk to a device directly (that is the drivers' job) and never block the bus's threads.
+
+pub mod gp_estimator;

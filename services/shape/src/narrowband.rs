@@ -1,0 +1,193 @@
+//! Sampling the posterior mean on the grid: densely, or only in a narrow band around the
+//! zero level set with a proof that the skipped cells cannot produce triangles.
+//!
+//! Marching cubes emits triangles only in cells whose eight corners are not all of one class
+//! (inside: μ < 0). The narrow band therefore skips any block of cells for which it can prove
+//! that μ has one class at every sample of the block, and evaluates every sample of the
+//! remaining blocks exactly as dense sampling does (same function, same point formula). The
+//! mesh is then the dense mesh, bit for bit.
+//!
+//! The proof for a block (centre c, half extents e, half diagonal h = |e|) splits
+//! μ = m + Σ αᵢ kᵢ and bounds each part over the block:
+//! * prior: m(c+d) = m(c) + u·d + ρ with 0 ≤ ρ ≤ min(2h, h²/(2(|c−c₀|−h))) (convexity of |·|);
+//! * kernel sum: a second-order Taylor model at c. The quadratic part of the thin-plate
+//!   kernel (1 − 3s²) is represented exactly; the cubic part 2s³ has a third directional
+//!   derivative bounded by 12/R³, so the remainder is at most (2/R³)·h³·Σ|αᵢ| over contacts
+//!   whose support covers the block; for the others (the support edge may cross the block)
+//!   the slope bound |k'| ≤ 1.5/R gives (1.5/R)·h·|αᵢ|;
+//! * the linear and quadratic terms are bounded exactly over the box: Σ eⱼ|gⱼ| and
+//!   ½ Σ |Hⱼₖ| eⱼ eₖ.
+//!
+//! A plain Lipschitz bound (|∇μ| ≤ 1 + 1.5/R·Σ|αᵢ|) is useless here: Σ|αᵢ| is 100–200 for a
+//! box, so it would prove nothing at any block size. The Taylor model cancels what the
+//! weights cancel. Blocks are tested at two levels, 4 then 2 cells on a side.
+
+use rayon::prelude::*;
+
+use crate::{eval::FieldEvaluator, grid::GridSpec};
+
+/// Cells per side of the coarse and fine blocks.
+const COARSE: usize = 4;
+const FINE: usize = 2;
+
+/// Which cells marching cubes must visit: a flag per fine block.
+#[derive(Debug, Clone)]
+pub struct ActiveCells {
+    blocks: [usize; 3],
+    active: Vec<bool>,
+}
+
+impl ActiveCells {
+    /// Every cell (dense sampling).
+    #[must_use]
+    pub fn all(grid: &GridSpec) -> Self {
+        let blocks = grid.cells().map(|c| c.div_ceil(FINE));
+        Self { blocks, active: vec![true; blocks[0] * blocks[1] * blocks[2]] }
+    }
+
+    #[inline]
+    #[must_use]
+    pub fn is_active(&self, i: usize, j: usize, k: usize) -> bool {
+        self.active[i / FINE + self.blocks[0] * (j / FINE + self.blocks[1] * (k / FINE))]
+    }
+
+    #[must_use]
+    pub fn active_blocks(&self) -> usize {
+        self.active.iter().filter(|a| **a).count()
+    }
+}
+
+/// Counters of one sampling.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SamplingStats {
+    pub coarse_blocks: usize,
+    pub coarse_unresolved: usize,
+    pub fine_blocks_tested: usize,
+    pub fine_active: usize,
+    pub points_evaluated: usize,
+}
+
+/// Samples of μ on the grid: exact where evaluated, NaN elsewhere (never read by marching
+/// cubes, which visits only active cells).
+#[derive(Debug, Clone)]
+pub struct SampledField {
+    pub values: Vec<f64>,
+    pub active: ActiveCells,
+    pub stats: SamplingStats,
+}
+
+/// Points per rayon task: large enough to amortise the dispatch, small enough to balance.
+const CHUNK: usize = 256;
+
+fn evaluate_indices(ev: &FieldEvaluator, grid: &GridSpec, indices: &[usize], values: &mut [f64]) {
+    let mut out = vec![0.0; indices.len()];
+    out.par_chunks_mut(CHUNK).zip(indices.par_chunks(CHUNK)).for_each(|(o, idx)| {
+        let pts: Vec<[f64; 3]> = idx
+            .iter()
+            .map(|&n| {
+                let [i, j, k] = grid.coords(n);
+                grid.point(i, j, k)
+            })
+            .collect();
+        ev.values(&pts, o);
+    });
+    for (&n, v) in indices.iter().zip(out) {
+        values[n] = v;
+    }
+}
+
+/// Every sample.
+#[must_use]
+pub fn sample_dense(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField {
+    let mut values = vec![f64::NAN; grid.len()];
+    let indices: Vec<usize> = (0..grid.len()).collect();
+    evaluate_indices(ev, grid, &indices, &mut values);
+    SampledField {
+        values,
+        active: ActiveCells::all(grid),
+        stats: SamplingStats { points_evaluated: grid.len(), ..SamplingStats::default() },
+    }
+}
+
+/// Cell range [lo, hi) per axis of block `b` with `size` cells per side.
+fn block_cells(grid: &GridSpec, b: [usize; 3], size: usize) -> ([usize; 3], [usize; 3]) {
+    let cells = grid.cells();
+    let lo = [0, 1, 2].map(|a| b[a] * size);
+    let hi = [0, 1, 2].map(|a| (b[a] * size + size).min(cells[a]));
+    (lo, hi)
+}
+
+/// Whether μ may change class over the samples of the cell range: false only when proven.
+fn may_cross(ev: &FieldEvaluator, grid: &GridSpec, lo: [usize; 3], hi: [usize; 3]) -> bool {
+    let a = grid.point(lo[0], lo[1], lo[2]);
+    let b = grid.point(hi[0], hi[1], hi[2]);
+    let centre = [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2])];
+    // A hair wider than the samples' box: the grid points are computed with rounding.
+    let half = [0, 1, 2].map(|i| 0.5 * (b[i] - a[i]) * (1.0 + 1e-12) + 1e-15);
+    let bounds = ev.block_bounds(centre, half);
+    !(bounds.lower > 0.0 || bounds.upper < 0.0)
+}
+
+/// Only the samples of blocks where the zero level set may pass.
+#[must_use]
+pub fn sample_narrow_band(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField {
+    let cells = grid.cells();
+    let nc = cells.map(|c| c.div_ceil(COARSE));
+    let nf = cells.map(|c| c.div_ceil(FINE));
+    let coarse: Vec<[usize; 3]> = (0..nc[2])
+        .flat_map(|k| (0..nc[1]).flat_map(move |j| (0..nc[0]).map(move |i| [i, j, k])))
+        .collect();
+    let unresolved: Vec<[usize; 3]> = coarse
+        .par_iter()
+        .filter(|b| {
+            let (lo, hi) = block_cells(grid, **b, COARSE);
+            may_cross(ev, grid, lo, hi)
+        })
+        .copied()
+        .collect();
+    let per = COARSE / FINE;
+    let fine: Vec<[usize; 3]> = unresolved
+        .iter()
+        .flat_map(|b| {
+            (0..per).flat_map(move |dk| {
+                (0..per).flat_map(move |dj| (0..per).map(move |di| [b[0] * per + di, b[1] * per + dj, b[2] * per + dk]))
+            })
+        })
+        .filter(|f| (0..3).all(|a| f[a] < nf[a]))
+        .collect();
+    let active_fine: Vec<[usize; 3]> = fine
+        .par_iter()
+        .filter(|b| {
+            let (lo, hi) = block_cells(grid, **b, FINE);
+            may_cross(ev, grid, lo, hi)
+        })
+        .copied()
+        .collect();
+    let mut active = vec![false; nf[0] * nf[1] * nf[2]];
+    let mut needed = vec![false; grid.len()];
+    for b in &active_fine {
+        active[b[0] + nf[0] * (b[1] + nf[1] * b[2])] = true;
+        let (lo, hi) = block_cells(grid, *b, FINE);
+        for k in lo[2]..=hi[2] {
+            for j in lo[1]..=hi[1] {
+                for i in lo[0]..=hi[0] {
+                    needed[grid.index(i, j, k)] = true;
+                }
+            }
+        }
+    }
+    let indices: Vec<usize> = needed.iter().enumerate().filter_map(|(n, &x)| x.then_some(n)).collect();
+    let mut values = vec![f64::NAN; grid.len()];
+    evaluate_indices(ev, grid, &indices, &mut values);
+    SampledField {
+        values,
+        active: ActiveCells { blocks: nf, active },
+        stats: SamplingStats {
+            coarse_blocks: coarse.len(),
+            coarse_unresolved: unresolved.len(),
+            fine_blocks_tested: fine.len(),
+            fine_active: active_fine.len(),
+            points_evaluated: indices.len(),
+        },
+    }
+}
