@@ -14,14 +14,19 @@ use crate::config::SiteConfig;
 /// Services of a site in the order they start.
 pub fn default_services(site: Site) -> Vec<&'static str> {
     match site {
-        Site::Leader => vec!["monitor"],
+        Site::Leader => vec!["monitor", "vr"],
         Site::Follower => vec!["monitor", "echo"],
     }
 }
 
 /// Every service name `teleop run` accepts, per site.
 pub fn known_services(site: Site) -> Vec<&'static str> {
-    default_services(site)
+    let mut known = default_services(site);
+    if site == Site::Follower {
+        // Test scene for the VR page while no follower publishes one (`teleop demo --synthetic-scene`).
+        known.push(teleop_vr_bridge::synth::SERVICE);
+    }
+    known
 }
 
 /// The services of one site running on a bus.
@@ -30,6 +35,7 @@ pub struct RunningSite {
     pub bus: Bus,
     pub services: Vec<String>,
     pub monitor: Option<MonitorHandle>,
+    pub vr: Option<teleop_vr_bridge::VrBridgeHandle>,
     pub tasks: JoinSet<(String, Result<(), teleop_bus::service::ServiceError>)>,
 }
 
@@ -48,6 +54,7 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
     };
     let mut tasks = JoinSet::new();
     let mut monitor = None;
+    let mut vr = None;
     for name in &names {
         match name.as_str() {
             "monitor" => {
@@ -56,10 +63,19 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
                 spawn(&mut tasks, service, &bus, shutdown);
             }
             "echo" if site == Site::Follower => spawn(&mut tasks, EchoService, &bus, shutdown),
+            "vr" if site == Site::Leader => {
+                let service = teleop_vr_bridge::VrBridge::new(config.vr.clone());
+                vr = Some(service.handle());
+                spawn(&mut tasks, service, &bus, shutdown);
+            }
+            teleop_vr_bridge::synth::SERVICE if site == Site::Follower => {
+                let scene = teleop_vr_bridge::synth::SynthConfig { urdf: config.vr.urdf.clone(), ..Default::default() };
+                spawn(&mut tasks, teleop_vr_bridge::synth::SyntheticScene::new(scene), &bus, shutdown);
+            }
             other => bail!("unknown service '{other}' on the {site} site (known: {})", known_services(site).join(", ")),
         }
     }
-    Ok(RunningSite { site, bus, services: names, monitor, tasks })
+    Ok(RunningSite { site, bus, services: names, monitor, vr, tasks })
 }
 
 impl RunningSite {
