@@ -25,11 +25,14 @@ pub struct SiteConfig {
     /// Services to start with `teleop up`; empty means the site's default set.
     pub services: Vec<String>,
     pub monitor: MonitorConfig,
+    /// Leader: the VR bridge (page address, HTTPS, scene, controller input).
+    #[serde(default)]
+    pub vr: teleop_vr_bridge::VrBridgeConfig,
 }
 
 impl Default for SiteConfig {
     fn default() -> Self {
-        Self { bus: BusConfig::default(), services: Vec::new(), monitor: MonitorConfig::default() }
+        Self { bus: BusConfig::default(), services: Vec::new(), monitor: MonitorConfig::default(), vr: teleop_vr_bridge::VrBridgeConfig::default() }
     }
 }
 
