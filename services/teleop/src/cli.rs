@@ -41,6 +41,13 @@ pub struct DemoArgs {
     /// Seconds between the status lines printed while running.
     #[arg(long, default_value_t = 2.0)]
     pub status_period: f64,
+    /// Also publish a synthetic follower scene (arm, hand, trial countdowns, a GP-like mesh
+    /// with variance) for the VR page, while no follower service publishes one.
+    #[arg(long)]
+    pub synthetic_scene: bool,
+    /// Address of the VR page, overriding `[leader.vr] listen` (port 0: a free port).
+    #[arg(long)]
+    pub vr_listen: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -103,6 +110,22 @@ pub struct LatencyArgs {
 pub enum BenchCommand {
     /// Round trip of a 64-byte command through the typed stack vs raw zenoh, side by side.
     Latency(BenchLatencyArgs),
+    /// VR bridge: time from a mesh message on the bus to its frame leaving the bridge, and
+    /// frame sizes, for 1k / 5k / 20k triangle meshes.
+    Vr(BenchVrArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchVrArgs {
+    /// Mesh messages measured per size.
+    #[arg(long, default_value_t = 40)]
+    pub samples: usize,
+    /// Mesh sizes (triangles).
+    #[arg(long, value_delimiter = ',', default_value = "1000,5000,20000")]
+    pub triangles: Vec<usize>,
+    /// Print the figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

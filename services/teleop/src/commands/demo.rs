@@ -18,12 +18,20 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let rt = runtime::build_runtime()?;
     rt.block_on(async move {
         let port = free_loopback_port().context("finding a free loopback port")?;
-        let config = TeleopConfig::loopback(port);
+        let mut config = TeleopConfig::loopback(port);
+        if let Some(listen) = &args.vr_listen {
+            config.leader.vr.listen.clone_from(listen);
+        }
+        let mut follower_services: Vec<String> = Vec::new();
+        if args.synthetic_scene {
+            follower_services = site::default_services(Site::Follower).into_iter().map(str::to_owned).collect();
+            follower_services.push(teleop_vr_bridge::synth::SERVICE.to_owned());
+        }
         let shutdown = runtime::shutdown_on_signal(args.duration);
 
         let follower_bus = Bus::open(Site::Follower, &config.follower.bus).await.context("opening the follower bus")?;
         let leader_bus = Bus::open(Site::Leader, &config.leader.bus).await.context("opening the leader bus")?;
-        let follower = site::start(Site::Follower, &config.follower, follower_bus, &[], &shutdown)?;
+        let follower = site::start(Site::Follower, &config.follower, follower_bus, &follower_services, &shutdown)?;
         let leader = site::start(Site::Leader, &config.leader, leader_bus, &[], &shutdown)?;
 
         println!("teleop demo: the whole system on loopback (Ctrl-C to stop)");
@@ -31,6 +39,12 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         println!("  follower  {}", follower.services.join(", "));
         println!("  leader    {}", leader.services.join(", "));
         println!("  watch it  teleop latency -e tcp/127.0.0.1:{port}");
+        if let Some(vr) = &leader.vr {
+            match vr.addresses(Duration::from_secs(15)).await {
+                Some(a) => println!("  vr page   {}", a.page_url()),
+                None => println!("  vr page   not listening (see the log)"),
+            }
+        }
 
         let monitor = leader.monitor.clone();
         let period = Duration::from_secs_f64(args.status_period.max(0.1));

@@ -1,6 +1,7 @@
 //! One module per subcommand. Each exposes `run(args)`; this module only dispatches.
 
 mod bench_latency;
+mod bench_vr;
 mod demo;
 mod latency;
 mod site;
@@ -16,6 +17,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Latency(args) => latency::run(args),
         Command::Bench(bench) => match bench {
             BenchCommand::Latency(args) => bench_latency::run(args),
+            BenchCommand::Vr(args) => bench_vr::run(args),
         },
     }
 }
