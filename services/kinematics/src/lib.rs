@@ -21,8 +21,9 @@
 //! let mut poses = model.new_poses();
 //! let q = model.reference_configuration();
 //! model.forward_kinematics(&q, &mut poses).expect("valid configuration");
-//! let tip = poses.get(model.frame("index_tip").expect("frame exists"));
-//! assert!(tip.translation.z > 0.5);
+//! // At zero the arm is stretched along +x of base_link, 0.82 m to the flange.
+//! let flange = poses.get(model.frame(names::TOOL0).expect("frame exists"));
+//! assert!((flange.translation.x - 0.81725).abs() < 1e-9);
 //! assert_eq!(model.dof(), names::ARM_JOINTS.len() + names::HAND_JOINTS.len());
 //! ```
 //!
@@ -50,18 +51,21 @@
 pub mod collision;
 mod error;
 mod fk;
-//pub mod ik;
+pub mod ik;
 mod loader;
 mod model;
 pub mod names;
+pub mod paths;
 mod rng;
 pub mod urdf_gen;
 
 pub use collision::{Capsule, CollisionModel, PairDistance, TablePlane};
 pub use error::{KinematicsError, ModelError};
 pub use fk::Poses;
-//pub use ik::{ArmIk, IkConfig, IkError, IkSolution};
-pub use model::{Geometry, Inertial, Joint, JointId, JointKind, JointLimits, Link, LinkId, Model, Shape};
+pub use ik::{ArmIk, IkConfig, IkError, IkSolution};
+pub use model::{
+    Geometry, Inertial, Joint, JointId, JointKind, JointLimits, Link, LinkId, Model, Shape,
+};
 
 /// The assembly's URDF text, as committed in `urdf/ur5_allegro.urdf`.
 pub const UR5_ALLEGRO_URDF: &str = include_str!("../../../urdf/ur5_allegro.urdf");

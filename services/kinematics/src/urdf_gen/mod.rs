@@ -28,7 +28,6 @@ pub(crate) enum Prim {
     Box { size_m: [f64; 3] },
     Cylinder { radius_m: f64, length_m: f64 },
     Capsule { radius_m: f64, length_m: f64 },
-    Sphere { radius_m: f64 },
 }
 
 impl Prim {
@@ -36,9 +35,14 @@ impl Prim {
         use std::f64::consts::PI;
         match *self {
             Prim::Box { size_m: [a, b, c] } => a * b * c,
-            Prim::Cylinder { radius_m: r, length_m: l } => PI * r * r * l,
-            Prim::Capsule { radius_m: r, length_m: l } => PI * r * r * l + 4.0 / 3.0 * PI * r * r * r,
-            Prim::Sphere { radius_m: r } => 4.0 / 3.0 * PI * r * r * r,
+            Prim::Cylinder {
+                radius_m: r,
+                length_m: l,
+            } => PI * r * r * l,
+            Prim::Capsule {
+                radius_m: r,
+                length_m: l,
+            } => PI * r * r * l + 4.0 / 3.0 * PI * r * r * r,
         }
     }
 
@@ -48,21 +52,25 @@ impl Prim {
     fn principal_inertia(&self, mass_kg: f64) -> [f64; 3] {
         let m = mass_kg;
         match *self {
-            Prim::Box { size_m: [a, b, c] } => {
-                [m / 12.0 * (b * b + c * c), m / 12.0 * (a * a + c * c), m / 12.0 * (a * a + b * b)]
-            }
-            Prim::Cylinder { radius_m: r, length_m: l } => {
+            Prim::Box { size_m: [a, b, c] } => [
+                m / 12.0 * (b * b + c * c),
+                m / 12.0 * (a * a + c * c),
+                m / 12.0 * (a * a + b * b),
+            ],
+            Prim::Cylinder {
+                radius_m: r,
+                length_m: l,
+            } => {
                 let t = m / 12.0 * (3.0 * r * r + l * l);
                 [t, t, 0.5 * m * r * r]
             }
-            Prim::Capsule { radius_m: r, length_m: l } => {
+            Prim::Capsule {
+                radius_m: r,
+                length_m: l,
+            } => {
                 let l = l + 2.0 * r;
                 let t = m / 12.0 * (3.0 * r * r + l * l);
                 [t, t, 0.5 * m * r * r]
-            }
-            Prim::Sphere { radius_m: r } => {
-                let t = 0.4 * m * r * r;
-                [t, t, t]
             }
         }
     }
@@ -87,7 +95,11 @@ impl Geom {
         use std::f64::consts::FRAC_PI_2;
         let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
         let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-        let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0, (a[2] + b[2]) / 2.0];
+        let mid = [
+            (a[0] + b[0]) / 2.0,
+            (a[1] + b[1]) / 2.0,
+            (a[2] + b[2]) / 2.0,
+        ];
         // Rotate the capsule's z axis onto the segment direction.
         let rpy = if d[0].abs() > 1e-12 {
             [0.0, FRAC_PI_2 * d[0].signum(), 0.0]
@@ -98,7 +110,14 @@ impl Geom {
         } else {
             [0.0, 0.0, 0.0]
         };
-        Self { xyz: mid, rpy, prim: Prim::Capsule { radius_m, length_m: len } }
+        Self {
+            xyz: mid,
+            rpy,
+            prim: Prim::Capsule {
+                radius_m,
+                length_m: len,
+            },
+        }
     }
 }
 
@@ -113,18 +132,38 @@ pub(crate) struct LinkSpec {
 
 impl LinkSpec {
     pub fn frame(name: impl Into<String>) -> Self {
-        Self { name: name.into(), mass_kg: None, geoms: Vec::new(), color: "" }
+        Self {
+            name: name.into(),
+            mass_kg: None,
+            geoms: Vec::new(),
+            color: "",
+        }
     }
 
-    pub fn body(name: impl Into<String>, mass_kg: f64, geoms: Vec<Geom>, color: &'static str) -> Self {
-        Self { name: name.into(), mass_kg: Some(mass_kg), geoms, color }
+    pub fn body(
+        name: impl Into<String>,
+        mass_kg: f64,
+        geoms: Vec<Geom>,
+        color: &'static str,
+    ) -> Self {
+        Self {
+            name: name.into(),
+            mass_kg: Some(mass_kg),
+            geoms,
+            color,
+        }
     }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) enum JointKindSpec {
     Fixed,
-    Revolute { lower_rad: f64, upper_rad: f64, effort_nm: f64, velocity_rad_s: f64 },
+    Revolute {
+        lower_rad: f64,
+        upper_rad: f64,
+        effort_nm: f64,
+        velocity_rad_s: f64,
+    },
 }
 
 #[derive(Debug, Clone)]
@@ -139,7 +178,13 @@ pub(crate) struct JointSpec {
 }
 
 impl JointSpec {
-    pub fn fixed(name: impl Into<String>, parent: &str, child: &str, xyz: [f64; 3], rpy: [f64; 3]) -> Self {
+    pub fn fixed(
+        name: impl Into<String>,
+        parent: &str,
+        child: &str,
+        xyz: [f64; 3],
+        rpy: [f64; 3],
+    ) -> Self {
         Self {
             name: name.into(),
             parent: parent.into(),
@@ -168,6 +213,7 @@ impl RobotSpec {
         self.joints.push(joint);
     }
 
+    #[cfg(test)]
     pub fn total_mass_kg(&self) -> f64 {
         self.links.iter().filter_map(|l| l.mass_kg).sum()
     }
@@ -188,7 +234,10 @@ impl RobotSpec {
                 "black" => "0.15 0.15 0.15 1",
                 _ => "0.92 0.92 0.92 1",
             };
-            let _ = writeln!(s, "  <material name=\"{c}\"><color rgba=\"{rgba}\"/></material>");
+            let _ = writeln!(
+                s,
+                "  <material name=\"{c}\"><color rgba=\"{rgba}\"/></material>"
+            );
         }
         // Joints are written in the order they were added: that order is the joint order of
         // the model (arm 0–5, then hand 4·finger + joint).
@@ -225,9 +274,6 @@ fn write_prim(s: &mut String, prim: &Prim) {
         Prim::Capsule { radius_m, length_m } => {
             let _ = write!(s, "<capsule radius=\"{radius_m}\" length=\"{length_m}\"/>");
         }
-        Prim::Sphere { radius_m } => {
-            let _ = write!(s, "<sphere radius=\"{radius_m}\"/>");
-        }
     }
 }
 
@@ -242,10 +288,20 @@ fn write_link(s: &mut String, link: &LinkSpec) {
         // is moved to the link's centre of mass (parallel axes) and summed.
         let (com, inertia) = composite_inertia(mass, &link.geoms);
         let _ = writeln!(s, "    <inertial>");
-        let _ = writeln!(s, "      <origin xyz=\"{}\" rpy=\"0 0 0\"/>", fmt3(round_vec(com)));
+        let _ = writeln!(
+            s,
+            "      <origin xyz=\"{}\" rpy=\"0 0 0\"/>",
+            fmt3(round_vec(com))
+        );
         let _ = writeln!(s, "      <mass value=\"{}\"/>", (mass * 1e9).round() / 1e9);
         let scale = inertia[0].max(inertia[3]).max(inertia[5]);
-        let i = inertia.map(|x| if x.abs() < 1e-9 * scale { 0.0 } else { round_sig(x, 6) });
+        let i = inertia.map(|x| {
+            if x.abs() < 1e-9 * scale {
+                0.0
+            } else {
+                round_sig(x, 6)
+            }
+        });
         let _ = writeln!(
             s,
             "      <inertia ixx=\"{}\" ixy=\"{}\" ixz=\"{}\" iyy=\"{}\" iyz=\"{}\" izz=\"{}\"/>",
@@ -261,7 +317,12 @@ fn write_link(s: &mut String, link: &LinkSpec) {
     for tag in ["visual", "collision"] {
         for g in &link.geoms {
             let _ = writeln!(s, "    <{tag}>");
-            let _ = writeln!(s, "      <origin xyz=\"{}\" rpy=\"{}\"/>", fmt3(g.xyz), fmt3(g.rpy));
+            let _ = writeln!(
+                s,
+                "      <origin xyz=\"{}\" rpy=\"{}\"/>",
+                fmt3(g.xyz),
+                fmt3(g.rpy)
+            );
             s.push_str("      <geometry>");
             write_prim(s, &g.prim);
             s.push_str("</geometry>\n");
@@ -282,8 +343,19 @@ fn write_joint(s: &mut String, j: &JointSpec) {
     let _ = writeln!(s, "  <joint name=\"{}\" type=\"{kind}\">", j.name);
     let _ = writeln!(s, "    <parent link=\"{}\"/>", j.parent);
     let _ = writeln!(s, "    <child link=\"{}\"/>", j.child);
-    let _ = writeln!(s, "    <origin xyz=\"{}\" rpy=\"{}\"/>", fmt3(j.xyz), fmt3(j.rpy));
-    if let JointKindSpec::Revolute { lower_rad, upper_rad, effort_nm, velocity_rad_s } = j.kind {
+    let _ = writeln!(
+        s,
+        "    <origin xyz=\"{}\" rpy=\"{}\"/>",
+        fmt3(j.xyz),
+        fmt3(j.rpy)
+    );
+    if let JointKindSpec::Revolute {
+        lower_rad,
+        upper_rad,
+        effort_nm,
+        velocity_rad_s,
+    } = j.kind
+    {
         let _ = writeln!(s, "    <axis xyz=\"{}\"/>", fmt3(j.axis));
         let _ = writeln!(
             s,
@@ -317,10 +389,17 @@ fn composite_inertia(mass_kg: f64, geoms: &[Geom]) -> ([f64; 3], [f64; 6]) {
             let r = Rotation3::from_euler_angles(g.rpy[0], g.rpy[1], g.rpy[2]);
             let p = g.prim.principal_inertia(m);
             let local = Matrix3::from_diagonal(&Vector3::new(p[0], p[1], p[2]));
-            (m, Vector3::from(g.xyz), r.matrix() * local * r.matrix().transpose())
+            (
+                m,
+                Vector3::from(g.xyz),
+                r.matrix() * local * r.matrix().transpose(),
+            )
         })
         .collect();
-    let com = parts.iter().fold(Vector3::zeros(), |acc, (m, c, _)| acc + c * *m) / mass_kg;
+    let com = parts
+        .iter()
+        .fold(Vector3::zeros(), |acc, (m, c, _)| acc + c * *m)
+        / mass_kg;
     let mut total = Matrix3::zeros();
     for (m, c, i) in &parts {
         let d = c - com;
@@ -328,7 +407,14 @@ fn composite_inertia(mass_kg: f64, geoms: &[Geom]) -> ([f64; 3], [f64; 6]) {
     }
     (
         [com.x, com.y, com.z],
-        [total[(0, 0)], total[(0, 1)], total[(0, 2)], total[(1, 1)], total[(1, 2)], total[(2, 2)]],
+        [
+            total[(0, 0)],
+            total[(0, 1)],
+            total[(0, 2)],
+            total[(1, 1)],
+            total[(1, 2)],
+            total[(2, 2)],
+        ],
     )
 }
 
@@ -360,14 +446,33 @@ pub fn ur5_allegro_urdf(layout: &TaxelLayout) -> String {
     let mut spec = RobotSpec::default();
     ur5::add(&mut spec);
     let t = HAND_ADAPTER_THICKNESS_M;
-    spec.joint(JointSpec::fixed("tool0-hand_adapter", "tool0", "hand_adapter", [0.0; 3], [0.0; 3]));
+    spec.joint(JointSpec::fixed(
+        "tool0-hand_adapter",
+        "tool0",
+        "hand_adapter",
+        [0.0; 3],
+        [0.0; 3],
+    ));
     spec.link(LinkSpec::body(
         "hand_adapter",
         0.05,
-        vec![Geom::new([0.0, 0.0, t / 2.0], [0.0; 3], Prim::Cylinder { radius_m: 0.0315, length_m: t })],
+        vec![Geom::new(
+            [0.0, 0.0, t / 2.0],
+            [0.0; 3],
+            Prim::Cylinder {
+                radius_m: 0.0315,
+                length_m: t,
+            },
+        )],
         "black",
     ));
-    spec.joint(JointSpec::fixed("hand_adapter-hand_root", "hand_adapter", "hand_root", [0.0, 0.0, t], [0.0; 3]));
+    spec.joint(JointSpec::fixed(
+        "hand_adapter-hand_root",
+        "hand_adapter",
+        "hand_root",
+        [0.0, 0.0, t],
+        [0.0; 3],
+    ));
     allegro::add(&mut spec, Some(layout));
     let comment = format!(
         "{}\n\n{}\n\nAssembly: tool0 -> hand_adapter ({t} m plate) -> hand_root (the hand's wrist face); \
@@ -389,7 +494,10 @@ mod tests {
         for (file, text) in [
             ("ur5.urdf", ur5_urdf()),
             ("allegro_right.urdf", allegro_right_urdf()),
-            ("ur5_allegro.urdf", ur5_allegro_urdf(&TaxelLayout::mlx90393_2x2())),
+            (
+                "ur5_allegro.urdf",
+                ur5_allegro_urdf(&TaxelLayout::mlx90393_2x2()),
+            ),
         ] {
             let committed = std::fs::read_to_string(dir.join(file)).expect("urdf file readable");
             assert!(
@@ -418,8 +526,16 @@ mod tests {
 
     #[test]
     fn inertia_of_a_single_box_is_the_textbook_one() {
-        let (com, i) =
-            composite_inertia(2.0, &[Geom::new([0.1, 0.0, 0.0], [0.0; 3], Prim::Box { size_m: [0.1, 0.2, 0.3] })]);
+        let (com, i) = composite_inertia(
+            2.0,
+            &[Geom::new(
+                [0.1, 0.0, 0.0],
+                [0.0; 3],
+                Prim::Box {
+                    size_m: [0.1, 0.2, 0.3],
+                },
+            )],
+        );
         assert_eq!(com, [0.1, 0.0, 0.0]);
         assert!((i[0] - 2.0 / 12.0 * (0.04 + 0.09)).abs() < 1e-15);
         assert!((i[3] - 2.0 / 12.0 * (0.01 + 0.09)).abs() < 1e-15);
