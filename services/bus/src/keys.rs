@@ -196,6 +196,8 @@ streams! {
     HAPTIC_DEVICE_STATE: v1::HapticDeviceState = (Leader, "haptics", "device_state", State);
     /// What the haptic devices should render.
     HAPTIC_FORCE_COMMAND: v1::HapticForceCommand = (Leader, "haptics", "force_cmd", Control);
+    /// Invalid readings, lost fingers, emergency stops, watchdog and link-fade decisions.
+    HAPTIC_EVENTS: v1::HapticEvent = (Leader, "devices", "events", Bulk);
     // ---- follower → leader: feedback ----
     ARM_STATE: v1::ArmState = (Follower, "arm", "state", State);
     /// Protective stops, disconnections, watchdog and safety-gate decisions.
