@@ -158,7 +158,11 @@ const HIST_BUCKETS: usize = 50_000;
 impl Histogram {
     #[must_use]
     pub fn new() -> Self {
-        Self { buckets: vec![0; HIST_BUCKETS + 1], count: 0, max_us: 0.0 }
+        Self {
+            buckets: vec![0; HIST_BUCKETS + 1],
+            count: 0,
+            max_us: 0.0,
+        }
     }
 
     pub fn record(&mut self, d: Duration) {
@@ -291,7 +295,10 @@ impl DeviceLoop {
         let thread = std::thread::Builder::new()
             .name("haptic-device-loop".into())
             .spawn(move || Runner::new(arm, glove, config, h).run())?;
-        Ok(Self { hub, thread: Some(thread) })
+        Ok(Self {
+            hub,
+            thread: Some(thread),
+        })
     }
 
     #[must_use]
@@ -337,7 +344,12 @@ struct Runner {
 }
 
 impl Runner {
-    fn new(arm: Box<dyn HapticArm>, glove: Option<Box<dyn HapticGlove>>, cfg: LoopConfig, hub: Arc<DeviceHub>) -> Self {
+    fn new(
+        arm: Box<dyn HapticArm>,
+        glove: Option<Box<dyn HapticGlove>>,
+        cfg: LoopConfig,
+        hub: Arc<DeviceHub>,
+    ) -> Self {
         let arm_name = arm.describe();
         Self {
             arm,
@@ -346,7 +358,10 @@ impl Runner {
             hub,
             arm_name,
             last_good_arm: ArmReading::default(),
-            glove_reading: GloveReading { finger_ok: [true; 3], ..GloveReading::default() },
+            glove_reading: GloveReading {
+                finger_ok: [true; 3],
+                ..GloveReading::default()
+            },
             finger_failures: [0; 3],
             finger_lost: [false; 3],
             finger_invalid: [false; 3],
@@ -416,7 +431,10 @@ impl Runner {
                 Some(reason) => {
                     self.count(|s| s.invalid_readings += 1);
                     if !self.arm_bad {
-                        self.hub.emit(EventKind::InvalidReading, format!("{}: {reason}", self.arm_name));
+                        self.hub.emit(
+                            EventKind::InvalidReading,
+                            format!("{}: {reason}", self.arm_name),
+                        );
                     }
                     self.arm_bad = true;
                     false
@@ -434,14 +452,19 @@ impl Runner {
     }
 
     fn read_glove(&mut self) {
-        let Some(glove) = self.glove.as_mut() else { return };
+        let Some(glove) = self.glove.as_mut() else {
+            return;
+        };
         for f in 0..3 {
             match glove.read_finger(f) {
                 Ok(a) => {
                     self.finger_failures[f] = 0;
                     if self.finger_lost[f] {
                         self.finger_lost[f] = false;
-                        self.hub.emit(EventKind::FingerRecovered(f), format!("glove finger {} answers again", GLOVE_FINGERS[f]));
+                        self.hub.emit(
+                            EventKind::FingerRecovered(f),
+                            format!("glove finger {} answers again", GLOVE_FINGERS[f]),
+                        );
                     }
                     match self.cfg.limits.check_finger(&a) {
                         None => {
@@ -451,7 +474,10 @@ impl Runner {
                         Some(reason) => {
                             relock(&self.hub.stats).invalid_readings += 1;
                             if !self.finger_invalid[f] {
-                                self.hub.emit(EventKind::InvalidReading, format!("glove finger {}: {reason}", GLOVE_FINGERS[f]));
+                                self.hub.emit(
+                                    EventKind::InvalidReading,
+                                    format!("glove finger {}: {reason}", GLOVE_FINGERS[f]),
+                                );
                             }
                             self.finger_invalid[f] = true;
                         }
@@ -460,7 +486,8 @@ impl Runner {
                 Err(e) => {
                     relock(&self.hub.stats).device_errors += 1;
                     self.finger_failures[f] = self.finger_failures[f].saturating_add(1);
-                    if self.finger_failures[f] >= self.cfg.finger_lost_after && !self.finger_lost[f] {
+                    if self.finger_failures[f] >= self.cfg.finger_lost_after && !self.finger_lost[f]
+                    {
                         self.finger_lost[f] = true;
                         self.hub.emit(
                             EventKind::FingerLost(f),
@@ -470,7 +497,8 @@ impl Runner {
                 }
             }
             // A finger is usable when it answered recently with a sane reading.
-            self.glove_reading.finger_ok[f] = self.finger_failures[f] == 0 && !self.finger_invalid[f];
+            self.glove_reading.finger_ok[f] =
+                self.finger_failures[f] == 0 && !self.finger_invalid[f];
         }
     }
 
@@ -479,7 +507,9 @@ impl Runner {
         let latest = *relock(&self.hub.setpoint);
         let watchdog = Duration::from_secs_f64(self.cfg.watchdog_ms.max(0.0) / 1e3);
         let fresh = latest.filter(|(at, _)| at.elapsed() <= watchdog);
-        let Some((_, mut sp)) = fresh else { return None };
+        let Some((_, mut sp)) = fresh else {
+            return None;
+        };
         let mut clamped = clamp_norm(&mut sp.wrench[0..3], self.cfg.force_limit_n);
         clamped |= clamp_norm(&mut sp.wrench[3..6], self.cfg.torque_limit_nm);
         let lim = self.cfg.finger_force_limit_n;
@@ -501,7 +531,8 @@ impl Runner {
     fn cycle(&mut self) -> DeviceSnapshot {
         self.cycle += 1;
         let arm_ok = self.read_arm();
-        let glove_cycle = self.glove.is_some() && (self.cycle - 1) % u64::from(self.cfg.glove_every.max(1)) == 0;
+        let glove_cycle =
+            self.glove.is_some() && (self.cycle - 1) % u64::from(self.cfg.glove_every.max(1)) == 0;
         if glove_cycle {
             self.read_glove();
         }
@@ -509,7 +540,10 @@ impl Runner {
         let estop = arm_ok && self.last_good_arm.emergency_stop;
         if estop != self.estop {
             let (kind, what) = if estop {
-                (EventKind::EmergencyStop, "emergency stop pressed: zero force")
+                (
+                    EventKind::EmergencyStop,
+                    "emergency stop pressed: zero force",
+                )
             } else {
                 (EventKind::EmergencyStopCleared, "emergency stop released")
             };
@@ -532,7 +566,10 @@ impl Runner {
                 }
                 let ms = self.cfg.watchdog_ms;
                 if self.cycle > 1 {
-                    self.hub.emit(EventKind::WatchdogPowerOff, format!("no fresh force setpoint for {ms} ms: zero force, power off"));
+                    self.hub.emit(
+                        EventKind::WatchdogPowerOff,
+                        format!("no fresh force setpoint for {ms} ms: zero force, power off"),
+                    );
                 }
             }
             (true, true) if self.cfg.rearm => {
@@ -541,7 +578,13 @@ impl Runner {
                 if let Some(g) = self.glove.as_mut() {
                     ok &= g.set_power(true).is_ok();
                 }
-                self.hub.emit(EventKind::PowerRestored, format!("fresh setpoints: power {}", if ok { "restored" } else { "restore FAILED" }));
+                self.hub.emit(
+                    EventKind::PowerRestored,
+                    format!(
+                        "fresh setpoints: power {}",
+                        if ok { "restored" } else { "restore FAILED" }
+                    ),
+                );
             }
             _ => {}
         }
@@ -608,15 +651,28 @@ mod tests {
     use super::*;
     use crate::sim::{ArmFault, SimConfig, simulated_devices};
 
-    fn started() -> (DeviceLoop, mpsc::UnboundedReceiver<DeviceEvent>, crate::sim::SimHandle) {
+    fn started() -> (
+        DeviceLoop,
+        mpsc::UnboundedReceiver<DeviceEvent>,
+        crate::sim::SimHandle,
+    ) {
         let (arm, glove, op) = simulated_devices(SimConfig::default());
         op.set_dead_man(true);
         let (hub, events) = DeviceHub::new();
-        let lp = DeviceLoop::start(Box::new(arm), Some(Box::new(glove)), LoopConfig::default(), hub).expect("thread");
+        let lp = DeviceLoop::start(
+            Box::new(arm),
+            Some(Box::new(glove)),
+            LoopConfig::default(),
+            hub,
+        )
+        .expect("thread");
         (lp, events, op)
     }
 
-    fn wait_for(events: &mut mpsc::UnboundedReceiver<DeviceEvent>, want: impl Fn(&EventKind) -> bool) -> DeviceEvent {
+    fn wait_for(
+        events: &mut mpsc::UnboundedReceiver<DeviceEvent>,
+        want: impl Fn(&EventKind) -> bool,
+    ) -> DeviceEvent {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             match events.try_recv() {
@@ -644,13 +700,20 @@ mod tests {
     fn renders_clamped_setpoints_and_trips_the_watchdog() {
         let (lp, mut events, op) = started();
         let stop = Arc::new(AtomicBool::new(false));
-        let sp = ForceSetpoint { wrench: [30.0, 40.0, 0.0, 0.0, 0.0, 0.5], finger_forces_n: [2.0, 50.0, f64::NAN] };
+        let sp = ForceSetpoint {
+            wrench: [30.0, 40.0, 0.0, 0.0, 0.0, 0.5],
+            finger_forces_n: [2.0, 50.0, f64::NAN],
+        };
         let feed = feeder(Arc::clone(lp.hub()), sp, Arc::clone(&stop));
         wait_for(&mut events, |k| *k == EventKind::PowerRestored);
         std::thread::sleep(Duration::from_millis(100));
         let s = op.snapshot();
         assert!(s.arm_powered);
-        assert!((s.rendered_wrench[0] - 6.0).abs() < 1e-6 && (s.rendered_wrench[1] - 8.0).abs() < 1e-6, "{:?}", s.rendered_wrench);
+        assert!(
+            (s.rendered_wrench[0] - 6.0).abs() < 1e-6 && (s.rendered_wrench[1] - 8.0).abs() < 1e-6,
+            "{:?}",
+            s.rendered_wrench
+        );
         assert_eq!(s.rendered_finger_forces_n, [2.0, 10.0, 0.0]);
         assert!(lp.hub().stats().clamped_setpoints > 0);
         stop.store(true, Ordering::Relaxed);
@@ -668,7 +731,10 @@ mod tests {
     fn bad_readings_estop_and_lost_fingers_zero_the_force() {
         let (lp, mut events, op) = started();
         let stop = Arc::new(AtomicBool::new(false));
-        let sp = ForceSetpoint { wrench: [3.0, 0.0, 0.0, 0.0, 0.0, 0.0], finger_forces_n: [1.0, 1.0, 1.0] };
+        let sp = ForceSetpoint {
+            wrench: [3.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            finger_forces_n: [1.0, 1.0, 1.0],
+        };
         let feed = feeder(Arc::clone(lp.hub()), sp, Arc::clone(&stop));
         wait_for(&mut events, |k| *k == EventKind::PowerRestored);
         std::thread::sleep(Duration::from_millis(50));
