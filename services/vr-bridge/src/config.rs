@@ -52,7 +52,7 @@ impl Default for VrBridgeConfig {
             ]
             .map(String::from)
             .to_vec(),
-            hand_joints: (0..16).map(|i| format!("joint_{i}.0")).collect(),
+            hand_joints: ["index", "middle", "ring", "thumb"].iter().flat_map(|f| (0..4).map(move |j| format!("{f}_joint_{j}"))).collect(),
             state_rate_hz: 90.0,
             max_mesh_triangles: 200_000,
             max_client_message_bytes: 1024,
@@ -141,8 +141,8 @@ pub struct ControllerConfig {
     /// A controller jump larger than this between two samples is a tracking glitch: the
     /// clutch releases and the sample is counted as rejected.
     pub max_step_m: f64,
-    /// Frame of the commanded pose: `tool0`, whose pose `ArmState.tcp_pose` reports, so the
-    /// clutch anchors on what the arm says it is.
+    /// Frame (URDF link) of the commanded pose. The clutch anchors on its pose in the URDF's
+    /// root frame, computed from the arm's reported joint positions.
     pub command_frame: String,
     /// Controller positions outside this box (base frame) are rejected.
     pub input_box_min_m: [f64; 3],
@@ -162,7 +162,7 @@ impl Default for ControllerConfig {
             input_timeout_ms: 150,
             position_scale: 1.0,
             max_step_m: 0.08,
-            command_frame: "tool0".into(),
+            command_frame: "hand_tcp".into(),
             input_box_min_m: [-1.5, -1.5, -0.5],
             input_box_max_m: [1.5, 1.5, 2.0],
             hand_open_rad: [0.0; 16],

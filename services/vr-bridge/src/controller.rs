@@ -108,8 +108,8 @@ impl Controller {
         }
     }
 
-    /// One validated sample from page `client`. `tcp` is the arm's latest reported tool pose,
-    /// the anchor of a new clutch.
+    /// One validated sample from page `client`. `tcp` is the commanded link's pose from the
+    /// arm's latest joint positions, the anchor of a new clutch.
     pub fn input(&self, client: u64, c: ControllerInput, tcp: Option<Isometry3<f64>>, now: Instant) -> Result<InputVerdict, FrameError> {
         let mut s = self.state.lock().map_err(|_| FrameError::Invalid("controller state poisoned".into()))?;
         let fresh_owner = s.owner.filter(|_| s.last.is_some_and(|(t, _)| now.duration_since(t) < self.timeout() * 4));

@@ -21,7 +21,7 @@ use crate::{
 #[derive(Debug, Default, Clone)]
 pub struct ArmSnapshot {
     pub mode: i32,
-    pub tcp: Option<nalgebra::Isometry3<f64>>,
+    pub joints_rad: Vec<f64>,
     pub received_at: Option<Instant>,
 }
 
@@ -38,6 +38,24 @@ pub struct Shared {
     pub arm: Mutex<ArmSnapshot>,
     events: Mutex<EventState>,
     monitor: Mutex<Option<v1::SiteStats>>,
+    /// The robot and the link whose pose the controller commands (for the clutch's anchor).
+    model: Option<(crate::robot::RobotModel, usize)>,
+}
+
+impl Shared {
+    #[must_use]
+    pub fn new(model: Option<(crate::robot::RobotModel, usize)>) -> Self {
+        Self { model, ..Self::default() }
+    }
+
+    /// Pose of the commanded link from the arm's latest joint positions, if they are fresh.
+    #[must_use]
+    pub fn command_link_pose(&self, max_age: Duration) -> Option<nalgebra::Isometry3<f64>> {
+        let (model, link) = self.model.as_ref()?;
+        let arm = self.arm.lock().ok()?;
+        arm.received_at.filter(|t| t.elapsed() < max_age)?;
+        model.link_poses(&arm.joints_rad, &[]).get(*link).copied()
+    }
 }
 
 /// Waits for the next message or shutdown.
@@ -76,7 +94,7 @@ pub async fn start(
             while let Some(m) = next(&arm, &sd).await {
                 if let Ok(mut a) = shared.arm.lock() {
                     a.mode = m.mode;
-                    a.tcp = m.tcp_pose.as_ref().and_then(|p| convert::to_isometry(p).ok());
+                    a.joints_rad.clone_from(&m.joint_positions_rad);
                     a.received_at = Some(Instant::now());
                 }
                 let stamp = m.header.as_ref().map_or(0, |h| h.stamp_ns);

@@ -125,8 +125,16 @@ impl VrBridge {
         self.config.validate().map_err(BridgeError::Config)?;
         let cfg = &self.config;
         let urdf = robot::resolve(&cfg.urdf);
+        let mut command_model = None;
         let (robot_json, robot_issue) = match robot::RobotModel::from_file(&urdf, &cfg.arm_joints, &cfg.hand_joints) {
             Ok(m) => {
+                match m.link(&cfg.controller.command_frame) {
+                    Some(link) => command_model = Some((m.clone(), link)),
+                    None if cfg.controller.enabled => {
+                        warn!(frame = %cfg.controller.command_frame, "commanded frame not in the URDF: the clutch cannot engage");
+                    }
+                    None => {}
+                }
                 info!(urdf = %m.source, links = m.links.len(), shapes = m.shapes.len(), arm = m.mapped(robot::JointSource::Arm),
                     hand = m.mapped(robot::JointSource::Hand), "robot model loaded");
                 if !m.unmapped.is_empty() {
@@ -143,7 +151,7 @@ impl VrBridge {
         let robot = wire::encode_json(wire::Kind::Robot, &robot_json)?;
         let controller = cfg.controller.enabled.then(|| controller::Controller::new(cfg.controller.clone()));
         let hub = Arc::new(hub::Hub::new(hello, robot, controller, cfg));
-        let shared = Arc::new(ingest::Shared::default());
+        let shared = Arc::new(ingest::Shared::new(command_model));
         let mut tasks = JoinSet::new();
         ingest::start(&bus, &hub, &shared, cfg, &shutdown, &mut tasks).await?;
         ingest::start_controller_publisher(&bus, &hub, &shutdown, &mut tasks).await?;

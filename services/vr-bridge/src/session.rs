@@ -221,9 +221,7 @@ async fn read_loop(
                     }
                     continue;
                 };
-                let tcp = shared.arm.lock().ok().and_then(|a| {
-                    a.received_at.filter(|t| t.elapsed() < Duration::from_millis(500)).and(a.tcp)
-                });
+                let tcp = shared.command_link_pose(Duration::from_millis(500));
                 match controller.input(id, input, tcp, Instant::now()) {
                     Ok(InputVerdict::Accepted) => {
                         hub.counters.controller_inputs.fetch_add(1, Relaxed);

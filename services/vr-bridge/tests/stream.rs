@@ -235,15 +235,14 @@ async fn states_and_trial_reach_the_page() {
 async fn controller_input_commands_the_arm_only_when_enabled_and_valid() {
     let mut config = VrBridgeConfig::default();
     config.controller.enabled = true;
+    config.controller.command_frame = "tool0".into();
     config.controller.command_rate_hz = 100.0;
     let rig = rig(config).await;
     let commands = rig.follower.subscriber(&keys::ARM_COMMAND, SubscribeOptions::default().queue(4096)).await.expect("sub");
     let hand = rig.follower.subscriber(&keys::HAND_COMMAND, SubscribeOptions::latest()).await.expect("sub");
     let arm = rig.follower.publisher(&keys::ARM_STATE, "arm").await.expect("publisher");
-    let tcp = v1::Pose {
-        position_m: Some(v1::Vector3 { x: 0.5, y: 0.1, z: 0.3 }),
-        orientation: Some(v1::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
-    };
+    // The fixture arm straight up: tool0 at (0, 0, 0.5) in the base frame.
+    let arm_state = || v1::ArmState { joint_positions_rad: vec![0.0, 0.0], ..Default::default() };
     let mut client = SceneClient::connect(rig.addr).await.expect("connects");
     let hello = client.wait_for(WAIT, |f| if let ServerFrame::Hello(h) = f { Some(h.clone()) } else { None }).await.expect("hello");
     assert_eq!(hello["controller"]["enabled"], true);
@@ -259,7 +258,7 @@ async fn controller_input_commands_the_arm_only_when_enabled_and_valid() {
             orientation: [0.0, 0.0, 0.0, 1.0],
         })
     };
-    // Grip while the arm reports its pose: the clutch anchors on it, the target is the pose.
+    // Grip while the arm reports its joints: the clutch anchors on tool0's pose, the target is it.
     let deadline = tokio::time::Instant::now() + WAIT;
     let enabled_at = |x: f64| loop {
         if let Some(c) = commands.try_recv() {
@@ -272,10 +271,10 @@ async fn controller_input_commands_the_arm_only_when_enabled_and_valid() {
     };
     loop {
         assert!(tokio::time::Instant::now() < deadline, "clutch never engaged");
-        arm.put(&mut v1::ArmState { tcp_pose: Some(tcp.clone()), ..Default::default() }).await.expect("put");
+        arm.put(&mut arm_state()).await.expect("put");
         client.send_raw(sample(true, 0.0, 0.5)).await.expect("send");
         tokio::time::sleep(Duration::from_millis(30)).await;
-        if enabled_at(0.5).is_some() {
+        if enabled_at(0.0).is_some() {
             break;
         }
     }
@@ -284,7 +283,7 @@ async fn controller_input_commands_the_arm_only_when_enabled_and_valid() {
         assert!(tokio::time::Instant::now() < deadline, "target never moved");
         client.send_raw(sample(true, 0.05, 0.5)).await.expect("send");
         tokio::time::sleep(Duration::from_millis(30)).await;
-        if let Some(c) = enabled_at(0.55) {
+        if let Some(c) = enabled_at(0.05) {
             break c;
         }
     };
@@ -310,7 +309,7 @@ async fn controller_input_commands_the_arm_only_when_enabled_and_valid() {
     let deadline = tokio::time::Instant::now() + WAIT;
     loop {
         assert!(tokio::time::Instant::now() < deadline, "clutch never re-engaged");
-        arm.put(&mut v1::ArmState { tcp_pose: Some(tcp.clone()), ..Default::default() }).await.expect("put");
+        arm.put(&mut arm_state()).await.expect("put");
         client.send_raw(sample(true, 1.05, 0.5)).await.expect("send");
         tokio::time::sleep(Duration::from_millis(30)).await;
         if std::iter::from_fn(|| commands.try_recv()).any(|c| c.enable) {
@@ -358,4 +357,44 @@ async fn http_get(addr: SocketAddr, path: &str, etag: Option<&str>) -> (u16, Str
     let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
     let status = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
     (status, head.to_ascii_lowercase(), body.to_owned())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn https_with_a_generated_certificate_serves_the_page() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio_rustls::rustls::{self, pki_types::{CertificateDer, ServerName, pem::PemObject}};
+    let dir = std::env::temp_dir().join(format!("vr-https-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut config = VrBridgeConfig::default();
+    config.https = Some(teleop_vr_bridge::config::HttpsConfig {
+        listen: "127.0.0.1:0".into(),
+        self_signed_dir: dir.clone(),
+        ..Default::default()
+    });
+    let rig = rig(config).await;
+    let https = rig.handle.addresses(WAIT).await.and_then(|a| a.https).expect("https address");
+    let cert = CertificateDer::from_pem_file(dir.join("cert.pem")).expect("generated certificate");
+    let mut roots = rustls::RootCertStore::empty();
+    roots.add(cert).expect("trust it");
+    #[allow(deprecated)]
+    let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+    let client = rustls::ClientConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .expect("versions")
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    let connector = tokio_rustls::TlsConnector::from(std::sync::Arc::new(client));
+    let tcp = tokio::net::TcpStream::connect(https).await.expect("connect");
+    let mut tls = tokio::time::timeout(WAIT, connector.connect(ServerName::try_from("localhost").expect("name"), tcp))
+        .await
+        .expect("handshake in time")
+        .expect("the certificate verifies for localhost");
+    tls.write_all(b"GET / HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n").await.expect("write");
+    let mut buf = Vec::new();
+    let _ = tokio::time::timeout(WAIT, tls.read_to_end(&mut buf)).await.expect("response in time");
+    let text = String::from_utf8_lossy(&buf);
+    assert!(text.starts_with("HTTP/1.1 200"), "{}", text.lines().next().unwrap_or(""));
+    assert!(text.contains("importmap"));
+    rig.stop().await;
+    let _ = std::fs::remove_dir_all(&dir);
 }

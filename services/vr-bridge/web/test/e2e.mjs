@@ -1,0 +1,203 @@
+// End-to-end browser test of the VR page: headless Chromium (Debian's package) driven by
+// playwright-core opens the page served by the bridge, and checks from the page's own state
+// (window.__vr) and from screenshots that the scene is drawn and follows the bus; then an
+// emulated Quest 2 (Meta's IWER) enters an immersive-vr session and renders frames.
+//
+//   node test/e2e.mjs http://127.0.0.1:8090/ [artifact dir]
+//
+// Exits 0 when every check passed; prints one line per check and a closing count.
+import { chromium } from 'playwright-core';
+import { mkdirSync, readFileSync, writeFileSync, rmSync } from 'node:fs';
+import { tmpdir } from 'node:os';
+import { join, dirname } from 'node:path';
+import { fileURLToPath } from 'node:url';
+
+const here = dirname(fileURLToPath(import.meta.url));
+const url = process.argv[2] || 'http://127.0.0.1:8090/';
+const artifacts = process.argv[3] || join(here, '../../../../ci-artifacts/vr');
+mkdirSync(artifacts, { recursive: true });
+const iwer = readFileSync(join(here, '../node_modules/iwer/build/iwer.min.js'), 'utf8');
+
+let passed = 0, failed = 0;
+function check(name, ok, detail = '') {
+  if (ok) passed++; else failed++;
+  console.log(`${ok ? 'ok  ' : 'FAIL'} ${name}${detail ? ` — ${detail}` : ''}`);
+  return ok;
+}
+
+// Polls fn in the page until it returns a truthy value (generous: the machine is shared).
+async function waitFor(page, what, fn, arg, timeoutMs = 60_000) {
+  const t0 = Date.now();
+  for (;;) {
+    const v = await page.evaluate(fn, arg);
+    if (v) return v;
+    if (Date.now() - t0 > timeoutMs) throw new Error(`timed out waiting for ${what}`);
+    await new Promise((r) => setTimeout(r, 250));
+  }
+}
+
+// Classifies pixels of a PNG screenshot around screen points, in a separate blank page.
+async function sampleColours(analyser, png, points, radius = 6) {
+  return analyser.evaluate(async ({ b64, points, radius }) => {
+    const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+    const bmp = await createImageBitmap(new Blob([bytes], { type: 'image/png' }));
+    const c = new OffscreenCanvas(bmp.width, bmp.height);
+    const ctx = c.getContext('2d');
+    ctx.drawImage(bmp, 0, 0);
+    const classify = (r, g, b) => {
+      if (r > 110 && r > 1.7 * g && r > 1.7 * b) return 'red';
+      if (g > 100 && g > 1.3 * r && g > 1.15 * b) return 'green';
+      if (b > 110 && b > 1.4 * r && b > 1.05 * g) return 'blue';
+      if (Math.abs(r - g) < 14 && Math.abs(g - b) < 14 && r > 70 && r < 215) return 'grey';
+      return 'other';
+    };
+    const whole = {};
+    const all = ctx.getImageData(0, 0, c.width, c.height).data;
+    for (let i = 0; i < all.length; i += 4) { const k = classify(all[i], all[i + 1], all[i + 2]); whole[k] = (whole[k] || 0) + 1; }
+    const at = {};
+    for (const [name, p] of Object.entries(points)) {
+      const counts = {};
+      const x0 = Math.max(0, Math.round(p.x) - radius), y0 = Math.max(0, Math.round(p.y) - radius);
+      const d = ctx.getImageData(x0, y0, 2 * radius + 1, 2 * radius + 1).data;
+      for (let i = 0; i < d.length; i += 4) { const k = classify(d[i], d[i + 1], d[i + 2]); counts[k] = (counts[k] || 0) + 1; }
+      at[name] = counts;
+    }
+    return { whole, at, width: c.width, height: c.height };
+  }, { b64: png.toString('base64'), points, radius });
+}
+
+const share = (counts, cls) => (counts[cls] || 0) / Object.values(counts).reduce((a, b) => a + b, 0);
+
+const userDataDir = join(tmpdir(), `vr-e2e-${process.pid}`);
+const context = await chromium.launchPersistentContext(userDataDir, {
+  executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
+  headless: true,
+  viewport: { width: 1280, height: 800 },
+  args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
+    '--disable-background-networking', '--disable-component-update', '--disable-sync',
+    // WebGL on the CPU: Chromium only offers SwiftShader when asked explicitly.
+    '--use-angle=swiftshader', '--enable-unsafe-swiftshader'],
+});
+const consoleErrors = [];
+let exitCode = 1;
+try {
+  const analyser = await context.newPage();
+  await analyser.setContent('<html><body>analyser</body></html>');
+  const page = await context.newPage();
+  page.on('console', (m) => { if (m.type() === 'error') consoleErrors.push(m.text()); });
+  page.on('pageerror', (e) => consoleErrors.push(String(e)));
+  // The emulated headset is installed before the page's own scripts run.
+  await page.addInitScript({ content: `${iwer}
+    window.__iwerDevice = new IWER.XRDevice(IWER.metaQuest2);
+    window.__iwerDevice.installRuntime();` });
+  await page.goto(url);
+
+  // ---- the scene before any contact
+  await waitFor(page, 'connection, robot and trial', () => {
+    const s = window.__vr;
+    return s && s.connected && s.hello && s.robot.visible && s.trial.received > 0 && s.render.frames > 20;
+  }, null, 90_000);
+  let s = await page.evaluate(() => window.__vr);
+  check('page connected to the bridge and decoded frames without error', s.connected && s.decodeErrors === 0, JSON.stringify(s.frames));
+  check('robot built from the URDF description', s.robot.links > 5 && s.robot.shapes > 5, `${s.robot.links} links, ${s.robot.shapes} shapes`);
+  await waitFor(page, 'robot posed from joint states', () => window.__vr.robot.poses > 10 && window.__vr.robot.armStamp > 0 && window.__vr.robot.handStamp > 0);
+  check('robot posed from live arm and hand states', true);
+
+  // The prior is shown until the first contact: wait for an exploring trial (the synthetic
+  // trial loops, so a late start only costs one cycle).
+  await waitFor(page, 'a trial in its explore phase', () => window.__vr.trial.phase === 2 && window.__vr.prior.visible, null, 200_000);
+  s = await page.evaluate(() => window.__vr);
+  check('table drawn', s.table.visible);
+  check('red prior hemisphere drawn', s.prior.visible && s.prior.radius > 0 && !s.mesh.visible, `r = ${s.prior.radius}`);
+  check('green target marker drawn with the footprint', s.target.visible && s.target.footprint[0] > 0.05, JSON.stringify(s.target.footprint));
+  const points = await page.evaluate(() => {
+    const s = window.__vr;
+    const c = s.prior.center, r = s.prior.radius, t = s.target.position;
+    const tc = s.hello.scene.table_center_m, th = s.hello.scene.table_height_m, ts = s.hello.scene.table_size_m;
+    return {
+      hemisphere: s.project([c[0], c[1], c[2] + 0.6 * r]),
+      target: s.project([t[0], t[1], t[2] + 0.002]),
+      // A table point away from the hemisphere, the target and the arm.
+      table: s.project([tc[0] + 0.35 * ts[0], tc[1] - 0.3 * ts[1], th]),
+    };
+  });
+  const shot1 = await page.screenshot({ path: join(artifacts, 'scene-prior.png') });
+  const c1 = await sampleColours(analyser, shot1, points);
+  check('screenshot: red at the hemisphere', share(c1.at.hemisphere, 'red') > 0.3, JSON.stringify(c1.at.hemisphere));
+  check('screenshot: green at the target', share(c1.at.target, 'green') > 0.3, JSON.stringify(c1.at.target));
+  check('screenshot: grey at the table', share(c1.at.table, 'grey') > 0.5, JSON.stringify(c1.at.table));
+  check('screenshot: the robot is drawn (semi-transparent grey-blue pixels beyond the table)', (c1.whole.other || 0) > 2000, JSON.stringify(c1.whole));
+
+  // ---- after contacts: the mesh replaces the hemisphere, with variance colours
+  const rev0 = s.mesh.revision;
+  await waitFor(page, 'a reconstructed mesh with variance', (rev0) => {
+    const m = window.__vr.mesh;
+    return m.visible && !m.isPrior && m.revision > rev0 + 2 && m.varianceMin < 0.3 && m.varianceMax > 0.7 && !window.__vr.prior.visible;
+  }, rev0, 90_000);
+  s = await page.evaluate(() => window.__vr);
+  check('mesh replaced the prior hemisphere', s.mesh.visible && !s.prior.visible, `revision ${s.mesh.revision}, ${s.mesh.triangles} triangles`);
+  check('mesh buffers reused across updates (rebuilt only when larger)', s.mesh.uploads > s.mesh.rebuilds && s.mesh.rebuilds <= 2,
+    `${s.mesh.uploads} uploads, ${s.mesh.rebuilds} allocations`);
+  check('variance spans low to high', s.mesh.varianceMin < 0.3 && s.mesh.varianceMax > 0.7, `${s.mesh.varianceMin.toFixed(3)}..${s.mesh.varianceMax.toFixed(3)}`);
+  const shot2 = await page.screenshot({ path: join(artifacts, 'scene-mesh.png') });
+  const meshBox = await page.evaluate(() => {
+    const s = window.__vr, c = s.prior.center, r = s.prior.radius;
+    const out = {};
+    let i = 0;
+    for (let a = 0; a < 8; a++) for (const h of [0.3, 0.7]) {
+      const th = (a / 8) * 2 * Math.PI;
+      out[`p${i++}`] = s.project([c[0] + 0.5 * r * Math.cos(th), c[1] + 0.5 * r * Math.sin(th), c[2] + h * r * 0.7]);
+    }
+    return out;
+  });
+  const c2 = await sampleColours(analyser, shot2, meshBox, 4);
+  const sum = (cls) => Object.values(c2.at).reduce((a, c) => a + (c[cls] || 0), 0);
+  check('screenshot: the mesh shows blue (low variance) and red (high variance)', sum('blue') > 20 && sum('red') > 20,
+    `blue ${sum('blue')}, red ${sum('red')}, whole ${JSON.stringify(c2.whole)}`);
+
+  // ---- countdowns follow the trial state
+  await waitFor(page, 'the 20 s refine countdown', () => window.__vr.trial.phase === 3, null, 60_000);
+  const g1 = await page.evaluate(() => ({ ...window.__vr.trial }));
+  await new Promise((r) => setTimeout(r, 2500));
+  const g2 = await page.evaluate(() => ({ ...window.__vr.trial }));
+  check('green countdown shown in the refine phase', g1.countdownColor === '#2bd96b' && /^\[00'[0-2]\d"\]$/.test(g1.countdownText), g1.countdownText);
+  check('countdown follows the trial state', Math.abs(g2.remaining - g2.messageRemaining) < 0.6 && g1.remaining - g2.remaining > 1.5 && g1.remaining - g2.remaining < 3.5,
+    `${g1.remaining.toFixed(1)} s → ${g2.remaining.toFixed(1)} s (last message ${g2.messageRemaining.toFixed(1)} s)`);
+  await waitFor(page, 'the 2 min pick-and-place countdown', () => window.__vr.trial.phase === 4, null, 40_000);
+  await new Promise((r) => setTimeout(r, 300));
+  const b1 = await page.evaluate(() => ({ ...window.__vr.trial }));
+  check('blue 2 min countdown after the green one', b1.countdownColor === '#3d8bff' && /^\[0[12]'\d\d"\]$/.test(b1.countdownText) && b1.remaining > 100, b1.countdownText);
+  await page.screenshot({ path: join(artifacts, 'scene-countdown.png') });
+  s = await page.evaluate(() => window.__vr);
+  check('health panel received', !!s.status && s.status.clients >= 1, s.status ? JSON.stringify({ rtt: s.status.rttMs, stale: s.status.stale }) : 'none');
+
+  // ---- emulated Quest 2: immersive-vr
+  await waitFor(page, 'WebXR support', () => window.__vr.xr.supported, null, 20_000);
+  await page.click('#enter-vr');
+  await waitFor(page, 'an immersive-vr session', () => window.__vr.xr.active, null, 20_000);
+  const f0 = await page.evaluate(() => window.__vr.xr.frames);
+  await waitFor(page, '60 XR frames', (f0) => window.__vr.xr.frames > f0 + 60, f0, 60_000);
+  s = await page.evaluate(() => window.__vr);
+  check('IWER device entered immersive-vr and rendered frames', s.xr.active && s.xr.mode === 'immersive-vr' && s.xr.frames > 60, `${s.xr.frames} XR frames, ${s.xr.recenters} re-centre`);
+  check('the XR viewpoint was centred on the configured eye', s.xr.recenters >= 1);
+  await page.screenshot({ path: join(artifacts, 'scene-xr.png') });
+  await page.click('#enter-vr');
+  await waitFor(page, 'the session to end', () => !window.__vr.xr.active, null, 20_000);
+  check('no page or WebXR errors', s.errors.length === 0 && s.xr.errors.length === 0 && consoleErrors.length === 0,
+    JSON.stringify({ page: s.errors, xr: s.xr.errors, console: consoleErrors.slice(0, 5) }));
+  writeFileSync(join(artifacts, 'page-state.json'), JSON.stringify(await page.evaluate(() => {
+    const { project, xrFrameRates, ...rest } = window.__vr;
+    return rest;
+  }), null, 2));
+  exitCode = failed === 0 ? 0 : 1;
+} catch (e) {
+  failed++;
+  console.log(`FAIL ${e.message}`);
+  console.log(`console errors: ${JSON.stringify(consoleErrors.slice(0, 10))}`);
+} finally {
+  await context.close();
+  rmSync(userDataDir, { recursive: true, force: true });
+}
+console.log(`screenshots and page state in ${artifacts}`);
+console.log(`${passed} passed, ${failed} failed`);
+process.exit(failed === 0 ? exitCode : 1);
