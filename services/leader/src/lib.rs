@@ -16,6 +16,10 @@
 //! (that is what the passivity observers and the fade are for), never let the follower's
 //! target leave the workspace box, and never enable the follower without the dead-man.
 
+// Per-finger × per-axis loops index several parallel arrays at once; indices read clearer
+// there than zipped iterators.
+#![allow(clippy::needless_range_loop)]
+
 pub mod calibration;
 pub mod config;
 pub mod haptics;

@@ -113,7 +113,7 @@ pub struct DeviceEvent {
 }
 
 /// Counters and cycle-time histograms of the loop.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct LoopStats {
     pub cycles: u64,
     /// Periods whose whole slot passed without a cycle (the loop was late by more than one period).
@@ -127,22 +127,6 @@ pub struct LoopStats {
     pub cycle_us: Histogram,
     /// Start-to-start interval, µs buckets.
     pub period_us: Histogram,
-}
-
-impl Default for LoopStats {
-    fn default() -> Self {
-        Self {
-            cycles: 0,
-            missed: 0,
-            invalid_readings: 0,
-            device_errors: 0,
-            rejected_setpoints: 0,
-            clamped_setpoints: 0,
-            watchdog_trips: 0,
-            cycle_us: Histogram::new(),
-            period_us: Histogram::new(),
-        }
-    }
 }
 
 /// 1 µs buckets up to 50 ms, and the exact maximum.
@@ -507,9 +491,7 @@ impl Runner {
         let latest = *relock(&self.hub.setpoint);
         let watchdog = Duration::from_secs_f64(self.cfg.watchdog_ms.max(0.0) / 1e3);
         let fresh = latest.filter(|(at, _)| at.elapsed() <= watchdog);
-        let Some((_, mut sp)) = fresh else {
-            return None;
-        };
+        let (_, mut sp) = fresh?;
         let mut clamped = clamp_norm(&mut sp.wrench[0..3], self.cfg.force_limit_n);
         clamped |= clamp_norm(&mut sp.wrench[3..6], self.cfg.torque_limit_nm);
         let lim = self.cfg.finger_force_limit_n;
@@ -532,7 +514,7 @@ impl Runner {
         self.cycle += 1;
         let arm_ok = self.read_arm();
         let glove_cycle =
-            self.glove.is_some() && (self.cycle - 1) % u64::from(self.cfg.glove_every.max(1)) == 0;
+            self.glove.is_some() && (self.cycle - 1).is_multiple_of(u64::from(self.cfg.glove_every.max(1)));
         if glove_cycle {
             self.read_glove();
         }

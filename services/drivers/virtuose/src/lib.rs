@@ -19,6 +19,10 @@
 //! because they are not confirmed: how the handle's buttons are numbered, which articular
 //! axis of a glove finger is actuated, the glove's command type and axis count.
 
+// Per-finger × per-axis loops index several parallel arrays at once; indices read clearer
+// there than zipped iterators.
+#![allow(clippy::needless_range_loop)]
+
 pub mod api;
 pub mod config;
 pub mod device;

@@ -241,8 +241,8 @@ impl Service for DevicesService {
 pub fn setpoint_from(cmd: &v1::HapticForceCommand) -> Option<ForceSetpoint> {
     let mut sp = ForceSetpoint::ZERO;
     if let Some(w) = &cmd.wrench {
-        let f = w.force_n.clone().unwrap_or_default();
-        let t = w.torque_nm.clone().unwrap_or_default();
+        let f = w.force_n.unwrap_or_default();
+        let t = w.torque_nm.unwrap_or_default();
         sp.wrench = [f.x, f.y, f.z, t.x, t.y, t.z];
     }
     match cmd.finger_forces_n.len() {
