@@ -24,11 +24,22 @@ pub struct BusConfig {
     /// Multicast scouting finds peers on the LAN by itself. Off by default: a teleoperation
     /// system should talk to the hosts it was configured for, not to whatever answers.
     pub multicast_scouting: bool,
+    /// When set, opening the session fails unless the `connect` endpoints answer within this
+    /// many ms. Tools want that; services leave it unset and keep retrying in the background
+    /// (a site waits for the other one to come up).
+    pub connect_timeout_ms: Option<u64>,
 }
 
 impl Default for BusConfig {
     fn default() -> Self {
-        Self { zenoh_config: None, mode: None, listen: Vec::new(), connect: Vec::new(), multicast_scouting: false }
+        Self {
+            zenoh_config: None,
+            mode: None,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            multicast_scouting: false,
+            connect_timeout_ms: None,
+        }
     }
 }
 
@@ -66,6 +77,10 @@ impl BusConfig {
         if !self.connect.is_empty() {
             set("connect/endpoints", json_list(&self.connect))?;
         }
+        if let Some(ms) = self.connect_timeout_ms {
+            set("connect/timeout_ms", ms.to_string())?;
+            set("connect/exit_on_failure", "true".into())?;
+        }
         if self.zenoh_config.is_none() || self.multicast_scouting {
             set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
         }
@@ -101,6 +116,14 @@ mod tests {
         assert!(listen.contains("tcp/127.0.0.1:7000"), "{listen}");
         assert_eq!(z.get_json("scouting/multicast/enabled").expect("key"), "false");
         assert_eq!(z.get_json("mode").expect("key"), "\"peer\"");
+    }
+
+    #[tokio::test]
+    async fn unreachable_endpoint_fails_when_a_timeout_is_set() {
+        let port = free_loopback_port().expect("port");
+        let cfg = BusConfig { connect_timeout_ms: Some(300), ..BusConfig::loopback_connector(port) };
+        let opened = tokio::time::timeout(std::time::Duration::from_secs(30), zenoh::open(cfg.to_zenoh().expect("valid"))).await;
+        assert!(matches!(opened, Ok(Err(_))), "open must fail, not hang or succeed");
     }
 
     #[test]

@@ -84,7 +84,9 @@ struct LinkState {
     outcomes: VecDeque<(i64, bool)>,
     last_pong_ns: Option<i64>,
     degraded: bool,
-    ever_answered: bool,
+    /// Send time of the first ping this link answered: pings sent before it (while the
+    /// sites were still connecting) are not losses.
+    first_answered_t1_ns: Option<i64>,
 }
 
 #[derive(Debug)]
@@ -123,7 +125,7 @@ impl MonitorState {
         let link = &mut self.links[remote.index()];
         link.pongs_received += 1;
         link.last_pong_ns = Some(t4);
-        link.ever_answered = true;
+        link.first_answered_t1_ns.get_or_insert(t1);
         link.samples.push_back(RttSample { at_ns: t4, rtt_ns: rtt_ns.max(0), offset_ns });
         while link.samples.front().is_some_and(|s| t4 - s.at_ns > window) {
             link.samples.pop_front();
@@ -146,7 +148,7 @@ impl MonitorState {
                     continue;
                 }
                 let link = &mut self.links[site.index()];
-                if !link.ever_answered {
+                if link.first_answered_t1_ns.is_none_or(|first| p.t1_ns < first) {
                     continue;
                 }
                 let lost = !p.answered[site.index()];
@@ -422,6 +424,25 @@ mod tests {
         let link = st.link_stats(Site::Follower, t1 + 2_200_000);
         assert!((link.rtt.expect("rtt").p50_ms - 2.0).abs() < 1e-9);
         assert!(st.on_pong(&pong, t1 + 3_000_000).is_none(), "a duplicate pong is ignored");
+    }
+
+    #[test]
+    fn pings_before_the_first_answer_are_not_losses() {
+        let mut st = state();
+        st.on_sent(1, 1_000_000_000);
+        st.on_sent(2, 1_050_000_000);
+        let pong = v1::Pong {
+            ping_id: 2,
+            requester_site: "leader".into(),
+            responder_site: "follower".into(),
+            t1_ns: 1_050_000_000,
+            t2_ns: 1_050_100_000,
+            t3_ns: 1_050_100_000,
+            ..Default::default()
+        };
+        st.on_pong(&pong, 1_050_200_000);
+        st.expire(5_000_000_000);
+        assert_eq!(st.links[Site::Follower.index()].pings_lost, 0);
     }
 
     #[test]
