@@ -118,7 +118,7 @@ mod tests {
         assert_eq!(z.get_json("mode").expect("key"), "\"peer\"");
     }
 
-    #[tokio::test]
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn unreachable_endpoint_fails_when_a_timeout_is_set() {
         let port = free_loopback_port().expect("port");
         let cfg = BusConfig { connect_timeout_ms: Some(300), ..BusConfig::loopback_connector(port) };
