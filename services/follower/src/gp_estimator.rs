@@ -392,3 +392,214 @@ impl Service for GpEstimatorService {
         result
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use teleop_bus::{BusConfig, Site, Subscriber, free_loopback_port};
+    use teleop_shape::{Mesh, bench::BenchScene, scene::chamfer_to_box};
+
+    use super::*;
+
+    const WAIT: Duration = Duration::from_secs(60);
+
+    fn scene_config(grid: usize) -> GpEstimatorConfig {
+        let scene = BenchScene::paper_o1();
+        GpEstimatorConfig {
+            prior_center_m: scene.prior.center_m,
+            prior_radius_m: scene.prior.radius_m,
+            bounds_min_m: scene.bounds.min_m,
+            bounds_max_m: scene.bounds.max_m,
+            grid,
+            ..GpEstimatorConfig::default()
+        }
+    }
+
+    async fn two_sites() -> (Bus, Bus) {
+        let port = free_loopback_port().expect("free port");
+        let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await.expect("follower");
+        let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await.expect("leader");
+        // Wait until the leader's trial commands reach the follower: the peers are connected.
+        let probe = follower.subscriber(&keys::TRIAL_COMMAND, SubscribeOptions::default()).await.expect("sub");
+        let publisher = leader.publisher(&keys::TRIAL_COMMAND, "experiment").await.expect("pub");
+        let deadline = Instant::now() + WAIT;
+        loop {
+            publisher.put(&mut v1::TrialCommand::default()).await.expect("put");
+            if probe.recv_timeout(Duration::from_millis(100)).await.is_ok() {
+                break;
+            }
+            assert!(Instant::now() < deadline, "sites never connected");
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        (leader, follower)
+    }
+
+    async fn next_mesh(sub: &Subscriber<v1::ShapeMesh>, what: &str, done: impl Fn(&v1::ShapeMesh) -> bool) -> v1::ShapeMesh {
+        let deadline = Instant::now() + WAIT;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match sub.recv_timeout(left).await {
+                Ok(m) if done(&m) => return m,
+                Ok(_) => {}
+                Err(_) => panic!("no mesh {what} within {WAIT:?}"),
+            }
+        }
+    }
+
+    fn to_mesh(msg: &v1::ShapeMesh) -> Mesh {
+        Mesh {
+            vertices: msg.vertices_m.chunks(3).map(|c| [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]).collect(),
+            triangles: msg.indices.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            normals: msg.normals.chunks(3).map(|c| [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]).collect(),
+            variance: msg.variance.iter().map(|v| f64::from(*v)).collect(),
+        }
+    }
+
+    fn contacts_msg(points: &[[f64; 3]]) -> v1::Contacts {
+        v1::Contacts {
+            header: None,
+            points: points
+                .iter()
+                .map(|p| v1::ContactPoint {
+                    position_m: Some(v1::Vector3 { x: p[0], y: p[1], z: p[2] }),
+                    stamp_ns: teleop_bus::now_ns(),
+                    ..v1::ContactPoint::default()
+                })
+                .collect(),
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn mesh_converges_to_the_box_under_a_fast_contact_stream() {
+        let (leader, follower) = two_sites().await;
+        let meshes = leader.subscriber(&keys::SHAPE_MESH, SubscribeOptions::default().queue(1024)).await.expect("sub");
+        let service = GpEstimatorService::new(scene_config(40)).expect("config");
+        let counters = service.counters();
+        let shutdown = Shutdown::new();
+        let task = tokio::spawn(service.run(follower.clone(), shutdown.clone()));
+
+        // Before any contact: the prior hemisphere.
+        let prior = next_mesh(&meshes, "for the prior", |m| m.is_prior).await;
+        assert_eq!(prior.revision, 1);
+        assert_eq!(prior.contact_count, 0);
+        assert!(!prior.indices.is_empty() && prior.variance.iter().all(|v| *v == 1.0));
+        assert_eq!(prior.stage_ms.len(), 4);
+        let scene = BenchScene::paper_o1();
+        let prior_chamfer = chamfer_to_box(&to_mesh(&prior), &scene.object, 4000, 1).mean_m();
+
+        // 400 contacts/s: 5 per message every 12.5 ms, 240 contacts in 0.6 s, plus bad ones.
+        let contacts = scene.contacts(240, 5);
+        let publisher = follower.publisher(&keys::CONTACTS, "contacts").await.expect("pub");
+        let started = Instant::now();
+        let mut sent_messages = 0u64;
+        for chunk in contacts.chunks(5) {
+            publisher.put(&mut contacts_msg(chunk)).await.expect("put");
+            sent_messages += 1;
+            tokio::time::sleep(Duration::from_micros(12_500)).await;
+        }
+        let mut bad = contacts_msg(&[[f64::NAN, 0.0, 0.0], [0.0, f64::INFINITY, 0.0]]);
+        bad.points.push(v1::ContactPoint::default()); // no position at all
+        publisher.put(&mut bad).await.expect("put");
+        sent_messages += 1;
+        let streaming_s = started.elapsed().as_secs_f64();
+
+        // The newest contacts are in the mesh once the stream stops.
+        let last = next_mesh(&meshes, "with every contact", |m| m.contact_count as usize == contacts.len()).await;
+        let total_s = started.elapsed().as_secs_f64();
+        assert!(!last.is_prior);
+        let stats = meshes.stats().snapshot();
+        // At most 20 Hz: the worker starts an update at most every 50 ms (one slack for the prior).
+        #[allow(clippy::cast_precision_loss)]
+        let received = (stats.received.saturating_sub(1)) as f64;
+        assert!(received <= total_s * 20.0 + 2.0, "{received} meshes in {total_s:.2} s");
+        assert!(received >= 2.0, "meshes should follow the stream, got {received}");
+        assert_eq!(counters.messages.load(Relaxed), sent_messages);
+        assert_eq!(counters.contacts_bad.load(Relaxed), 3);
+        assert_eq!(counters.contacts_added.load(Relaxed), contacts.len() as u64);
+        // Revisions increase; the mesh is the box.
+        assert!(last.revision > 1);
+        let chamfer = chamfer_to_box(&to_mesh(&last), &scene.object, 4000, 1).mean_m();
+        assert!(chamfer < 0.5 * prior_chamfer, "chamfer {chamfer} vs prior {prior_chamfer}");
+        assert!(chamfer < 0.004, "chamfer {chamfer} m at 40³ with {} contacts", contacts.len());
+        let v = last.variance.iter().copied().fold(f32::INFINITY, f32::min);
+        assert!(v < 1e-3, "variance near contacts {v}");
+        assert_eq!(last.vertices_m.len(), last.normals.len());
+        assert_eq!(last.vertices_m.len(), 3 * last.variance.len());
+        let _ = streaming_s;
+
+        // Nothing changes without contacts: no new mesh.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        while meshes.try_recv().is_some() {}
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(meshes.try_recv().is_none(), "a mesh was published without a change");
+
+        // A trial reset brings the prior back.
+        let commands = leader.publisher(&keys::TRIAL_COMMAND, "experiment").await.expect("pub");
+        commands
+            .put(&mut v1::TrialCommand { kind: v1::TrialCommandKind::Reset as i32, ..v1::TrialCommand::default() })
+            .await
+            .expect("put");
+        let reset = next_mesh(&meshes, "after the reset", |m| m.is_prior).await;
+        assert_eq!((reset.revision, reset.contact_count), (1, 0));
+        assert_eq!(counters.resets.load(Relaxed), 1);
+
+        shutdown.trigger();
+        tokio::time::timeout(WAIT, task).await.expect("stops").expect("joins").expect("runs");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn adopts_the_trial_prior() {
+        let (leader, follower) = two_sites().await;
+        let meshes = leader.subscriber(&keys::SHAPE_MESH, SubscribeOptions::default().queue(64)).await.expect("sub");
+        let shutdown = Shutdown::new();
+        let service = GpEstimatorService::new(scene_config(24)).expect("config");
+        let task = tokio::spawn(service.run(follower.clone(), shutdown.clone()));
+        next_mesh(&meshes, "for the prior", |m| m.is_prior).await;
+        let states = follower.publisher(&keys::TRIAL_STATE, "trial").await.expect("pub");
+        let state = v1::TrialState {
+            prior_center_m: Some(v1::Vector3 { x: 0.02, y: -0.01, z: 0.0 }),
+            prior_radius_m: 0.09,
+            ..v1::TrialState::default()
+        };
+        let deadline = Instant::now() + WAIT;
+        let adopted = loop {
+            states.put(&mut state.clone()).await.expect("put");
+            if let Ok(m) = meshes.recv_timeout(Duration::from_millis(200)).await
+                && (m.prior_radius_m - 0.09).abs() < 1e-12
+            {
+                break m;
+            }
+            assert!(Instant::now() < deadline, "prior never adopted");
+        };
+        assert!(adopted.is_prior);
+        let c = adopted.prior_center_m.expect("centre");
+        assert!((c.x - 0.02).abs() < 1e-12 && (c.y + 0.01).abs() < 1e-12);
+        for v in adopted.vertices_m.chunks(3) {
+            let r = ((f64::from(v[0]) - 0.02).powi(2) + (f64::from(v[1]) + 0.01).powi(2) + f64::from(v[2]).powi(2)).sqrt();
+            assert!((r - 0.09).abs() < 0.01, "vertex at radius {r}");
+        }
+        shutdown.trigger();
+        tokio::time::timeout(WAIT, task).await.expect("stops").expect("joins").expect("runs");
+    }
+
+    #[test]
+    fn configuration_parses_and_bad_values_are_refused() {
+        let cfg: GpEstimatorConfig = toml::from_str("grid = 48\nnoise_var = 1e-3\nkernel_radius_m = 0.3\ncap_policy = \"reject_new\"\n").expect("parses");
+        assert_eq!(cfg.grid, 48);
+        assert_eq!(cfg.kernel_radius_m, Some(0.3));
+        assert_eq!(cfg.cap_policy, CapPolicy::RejectNew);
+        assert!(GpEstimatorService::new(cfg).is_ok());
+        assert!(toml::from_str::<GpEstimatorConfig>("gird = 3\n").is_err());
+        for bad in [
+            GpEstimatorConfig { grid: 1, ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { kernel_radius_m: Some(0.0), ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { noise_var: -1.0, ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { prior_radius_m: 0.0, ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { bounds_max_m: [0.30, 0.04, 0.20], ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { max_rate_hz: 0.0, ..GpEstimatorConfig::default() },
+        ] {
+            assert!(GpEstimatorService::new(bad).is_err());
+        }
+    }
+}

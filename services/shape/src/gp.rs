@@ -240,28 +240,27 @@ impl GpSurface {
     /// other), then the factor is extended once for all of them.
     pub fn add_batch(&mut self, batch: &[[f64; 3]]) -> AddReport {
         let mut report = AddReport::default();
-        let mut accepted: Vec<[f64; 3]> = Vec::with_capacity(batch.len());
+        let mut accepted: Vec<(usize, [f64; 3])> = Vec::with_capacity(batch.len());
         let spacing = self.config.merge_spacing_m;
         for (idx, &p) in batch.iter().enumerate() {
             if !is_finite3(p) {
                 report.rejected.push((idx, ShapeError::NonFinite { what: "contact", value: p }));
                 continue;
             }
-            if self.nearest_within_spacing(p).is_some() || accepted.iter().any(|q| distance(p, *q) < spacing) {
+            if self.nearest_within_spacing(p).is_some() || accepted.iter().any(|(_, q)| distance(p, *q) < spacing) {
                 report.merged += 1;
                 continue;
             }
-            accepted.push(p);
+            accepted.push((idx, p));
         }
         let cap = self.config.max_contacts;
         match self.config.cap_policy {
             CapPolicy::RejectNew => {
                 let room = cap.saturating_sub(self.len());
                 if accepted.len() > room {
-                    for _ in room..accepted.len() {
-                        report.rejected.push((batch.len(), ShapeError::CapReached(cap)));
+                    for (idx, _) in accepted.drain(room..) {
+                        report.rejected.push((idx, ShapeError::CapReached(cap)));
                     }
-                    accepted.truncate(room);
                 }
             }
             CapPolicy::DropOldest => {
@@ -285,15 +284,16 @@ impl GpSurface {
             }
             return report;
         }
-        match self.extend(&accepted) {
-            Ok(()) => report.added += accepted.len(),
+        let points: Vec<[f64; 3]> = accepted.iter().map(|(_, p)| *p).collect();
+        match self.extend(&points) {
+            Ok(()) => report.added += points.len(),
             Err(_) => {
                 // A block that does not factor (only possible with σ² + jitter tiny against
                 // rounding): add one at a time and refuse the ones whose pivot vanishes.
-                for &p in &accepted {
+                for &(idx, p) in &accepted {
                     match self.extend(&[p]) {
                         Ok(()) => report.added += 1,
-                        Err(e) => report.rejected.push((batch.len(), e)),
+                        Err(e) => report.rejected.push((idx, e)),
                     }
                 }
             }

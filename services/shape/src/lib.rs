@@ -17,6 +17,7 @@
 //! throughout: the posterior variance near a contact is ~1e-5 of k(0) and is the difference
 //! of two numbers close to 1, beyond what f32 can resolve.
 
+pub mod bench;
 pub mod contacts_csv;
 pub mod error;
 pub mod estimator;
