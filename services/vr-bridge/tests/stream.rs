@@ -287,6 +287,9 @@ async fn controller_input_commands_the_arm_only_when_enabled_and_valid() {
             break c;
         }
     };
+    assert_eq!(target.frame, "tool0");
+    let p = target.target_pose.and_then(|p| p.position_m).expect("target");
+    assert!((p.x - 0.05).abs() < 1e-6 && p.y.abs() < 1e-6 && (p.z - 0.5).abs() < 1e-6, "{p:?}");
     let h = hand.recv_timeout(WAIT).await.expect("hand command");
     assert_eq!(h.joint_targets_rad.len(), 16);
 
