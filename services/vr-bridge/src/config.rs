@@ -52,7 +52,10 @@ impl Default for VrBridgeConfig {
             ]
             .map(String::from)
             .to_vec(),
-            hand_joints: ["index", "middle", "ring", "thumb"].iter().flat_map(|f| (0..4).map(move |j| format!("{f}_joint_{j}"))).collect(),
+            hand_joints: ["index", "middle", "ring", "thumb"]
+                .iter()
+                .flat_map(|f| (0..4).map(move |j| format!("{f}_joint_{j}")))
+                .collect(),
             state_rate_hz: 90.0,
             max_mesh_triangles: 200_000,
             max_client_message_bytes: 1024,
@@ -181,16 +184,29 @@ impl Default for ControllerConfig {
 impl VrBridgeConfig {
     /// Checks what serde cannot.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = |v: f64, what: &str| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(format!("{what} must be > 0 (got {v})")) };
+        let positive = |v: f64, what: &str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{what} must be > 0 (got {v})"))
+            }
+        };
         positive(self.state_rate_hz, "state_rate_hz")?;
-        positive(self.controller.command_rate_hz, "controller.command_rate_hz")?;
+        positive(
+            self.controller.command_rate_hz,
+            "controller.command_rate_hz",
+        )?;
         positive(self.controller.position_scale, "controller.position_scale")?;
         positive(self.controller.max_step_m, "controller.max_step_m")?;
-        positive(self.controller.vibration_full_scale_n, "controller.vibration_full_scale_n")?;
+        positive(
+            self.controller.vibration_full_scale_n,
+            "controller.vibration_full_scale_n",
+        )?;
         if self.max_client_message_bytes < 64 {
             return Err("max_client_message_bytes must be at least 64".into());
         }
-        if (0..3).any(|i| self.controller.input_box_min_m[i] >= self.controller.input_box_max_m[i]) {
+        if (0..3).any(|i| self.controller.input_box_min_m[i] >= self.controller.input_box_max_m[i])
+        {
             return Err("controller.input_box_min_m must be below input_box_max_m".into());
         }
         Ok(())
@@ -214,7 +230,9 @@ mod tests {
         assert!(toml::from_str::<VrBridgeConfig>("lisen = 'x'").is_err());
         let c: VrBridgeConfig = toml::from_str("state_rate_hz = 0.0").expect("parses");
         assert!(c.validate().is_err());
-        let c: VrBridgeConfig = toml::from_str("[https]\nhostnames = ['192.168.1.20']\n[controller]\nenabled = true").expect("parses");
+        let c: VrBridgeConfig =
+            toml::from_str("[https]\nhostnames = ['192.168.1.20']\n[controller]\nenabled = true")
+                .expect("parses");
         assert_eq!(c.https.expect("https").listen, "0.0.0.0:8443");
         assert!(c.controller.enabled);
     }

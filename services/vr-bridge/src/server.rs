@@ -80,8 +80,13 @@ async fn ws(State(st): State<AppState>, upgrade: WebSocketUpgrade) -> Response {
 }
 
 async fn api_state(State(st): State<AppState>) -> Response {
-    let counters: serde_json::Map<String, serde_json::Value> =
-        st.hub.counters.snapshot().into_iter().map(|(k, v)| (k.to_owned(), v.into())).collect();
+    let counters: serde_json::Map<String, serde_json::Value> = st
+        .hub
+        .counters
+        .snapshot()
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), v.into()))
+        .collect();
     axum::Json(serde_json::json!({ "counters": counters })).into_response()
 }
 
@@ -90,16 +95,31 @@ pub fn router(hub: Arc<Hub>, shared: Arc<Shared>, shutdown: Shutdown) -> Router 
         .route("/ws", get(ws))
         .route("/api/state", get(api_state))
         .fallback(get(static_file))
-        .with_state(AppState { hub, shared, shutdown })
+        .with_state(AppState {
+            hub,
+            shared,
+            shutdown,
+        })
 }
 
 /// Serves plain HTTP until shutdown.
-pub async fn serve_http(listener: TcpListener, app: Router, shutdown: Shutdown) -> std::io::Result<()> {
-    axum::serve(listener, app).with_graceful_shutdown(async move { shutdown.wait().await }).await
+pub async fn serve_http(
+    listener: TcpListener,
+    app: Router,
+    shutdown: Shutdown,
+) -> std::io::Result<()> {
+    axum::serve(listener, app)
+        .with_graceful_shutdown(async move { shutdown.wait().await })
+        .await
 }
 
 /// Serves HTTPS until shutdown: TLS per connection, then HTTP/1.1 or 2 with upgrades.
-pub async fn serve_https(listener: TcpListener, app: Router, tls: Arc<tokio_rustls::rustls::ServerConfig>, shutdown: Shutdown) {
+pub async fn serve_https(
+    listener: TcpListener,
+    app: Router,
+    tls: Arc<tokio_rustls::rustls::ServerConfig>,
+    shutdown: Shutdown,
+) {
     let acceptor = tokio_rustls::TlsAcceptor::from(tls);
     loop {
         let (tcp, peer): (_, SocketAddr) = tokio::select! {
@@ -115,14 +135,22 @@ pub async fn serve_https(listener: TcpListener, app: Router, tls: Arc<tokio_rust
         };
         let (acceptor, app, sd) = (acceptor.clone(), app.clone(), shutdown.clone());
         tokio::spawn(async move {
-            let stream = match tokio::time::timeout(std::time::Duration::from_secs(10), acceptor.accept(tcp)).await {
+            let stream = match tokio::time::timeout(
+                std::time::Duration::from_secs(10),
+                acceptor.accept(tcp),
+            )
+            .await
+            {
                 Ok(Ok(s)) => s,
                 // Browsers probe and drop connections while the user accepts the certificate.
                 Ok(Err(e)) => return debug!(%peer, "TLS handshake: {e}"),
                 Err(_) => return debug!(%peer, "TLS handshake timed out"),
             };
             let builder = auto::Builder::new(TokioExecutor::new());
-            let conn = builder.serve_connection_with_upgrades(TokioIo::new(stream), TowerToHyperService::new(app));
+            let conn = builder.serve_connection_with_upgrades(
+                TokioIo::new(stream),
+                TowerToHyperService::new(app),
+            );
             tokio::select! {
                 () = sd.wait() => {}
                 r = conn => if let Err(e) = r { debug!(%peer, "https connection: {e}") },

@@ -42,7 +42,9 @@ impl SceneClient {
     /// The next binary message, raw.
     pub async fn next_raw(&mut self, timeout: Duration) -> Result<Bytes, ClientError> {
         loop {
-            let msg = tokio::time::timeout(timeout, self.ws.next()).await.map_err(|_| ClientError::Timeout(timeout))?;
+            let msg = tokio::time::timeout(timeout, self.ws.next())
+                .await
+                .map_err(|_| ClientError::Timeout(timeout))?;
             match msg {
                 Some(Ok(Message::Binary(b))) => return Ok(b),
                 Some(Ok(Message::Close(_))) | None => return Err(ClientError::Closed),
@@ -52,13 +54,20 @@ impl SceneClient {
         }
     }
 
-    pub async fn next_frame(&mut self, timeout: Duration) -> Result<(ServerFrame, usize), ClientError> {
+    pub async fn next_frame(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<(ServerFrame, usize), ClientError> {
         let raw = self.next_raw(timeout).await?;
         Ok((wire::decode_server_frame(&raw)?, raw.len()))
     }
 
     /// Reads frames until `pick` accepts one (or the deadline passes).
-    pub async fn wait_for<T>(&mut self, timeout: Duration, mut pick: impl FnMut(&ServerFrame) -> Option<T>) -> Result<T, ClientError> {
+    pub async fn wait_for<T>(
+        &mut self,
+        timeout: Duration,
+        mut pick: impl FnMut(&ServerFrame) -> Option<T>,
+    ) -> Result<T, ClientError> {
         let deadline = tokio::time::Instant::now() + timeout;
         loop {
             let left = deadline.saturating_duration_since(tokio::time::Instant::now());
