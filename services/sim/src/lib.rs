@@ -23,6 +23,7 @@ pub mod runner;
 pub mod scene;
 pub mod scripted;
 pub mod tactile;
+pub mod ur_controller;
 pub mod world;
 
 pub use arm_controller::{ARM_DOF, ArmControllerConfig, StopReason};

@@ -37,21 +37,31 @@ impl ObjectConfig {
     }
 
     /// The box's rotation on its base: which of its own axes points where.
-    /// The long axis stays radial (world x) except for O3 where it stands up.
     #[must_use]
     pub fn box_rotation(self) -> UnitQuaternion<f64> {
-        use std::f64::consts::FRAC_PI_2;
-        match self {
-            ObjectConfig::O2 => UnitQuaternion::identity(),
-            // own y (8.25) up, own z (5.5) across (world y).
-            ObjectConfig::O1 => UnitQuaternion::from_axis_angle(&Vector3::x_axis(), FRAC_PI_2),
-            // own x (15.5) up, own y (8.25) radial, own z (5.5) across (world y).
-            ObjectConfig::O3 => UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::new(
-                0.0, 1.0, 0.0, //
+        // Columns: where the box's own x, y, z axes point in the world. The long axis lies
+        // along world y (beside the robot's reach), the grasped width along world x.
+        let m = match self {
+            // own y (8.25) radial, own x (15.5) along y, 5.5 tall.
+            ObjectConfig::O2 => Matrix3::new(
+                0.0, -1.0, 0.0, //
+                1.0, 0.0, 0.0, //
+                0.0, 0.0, 1.0,
+            ),
+            // own z (5.5) radial, own x (15.5) along y, own y (8.25) up.
+            ObjectConfig::O1 => Matrix3::new(
                 0.0, 0.0, 1.0, //
+                1.0, 0.0, 0.0, //
+                0.0, 1.0, 0.0,
+            ),
+            // own x (15.5) up, own y (8.25) along y, own z (5.5) radial.
+            ObjectConfig::O3 => Matrix3::new(
+                0.0, 0.0, -1.0, //
+                0.0, 1.0, 0.0, //
                 1.0, 0.0, 0.0,
-            ))),
-        }
+            ),
+        };
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m))
     }
 
     /// Half extent of the box along world x, y, z when it rests in this configuration.

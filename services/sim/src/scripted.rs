@@ -60,18 +60,22 @@ impl GraspPlan {
     /// the far side of the box while the thumb presses on the near side.
     #[must_use]
     pub fn for_object(object: ObjectConfig) -> GraspPlan {
-        // Palm: x (out of the palm's face) down, z (towards the fingers) along world −y,
-        // y along world +x (index farthest from the robot).
+        // Palm: x (out of the palm's face) down, z (towards the fingers) along world +x (away
+        // from the robot), y along world +y: the fingers wrap the box's far side, the thumb its
+        // near side, across the box's radial width, and the wrist stays on the robot's side.
         let r = Matrix3::new(
+            0.0, 0.0, 1.0, //
             0.0, 1.0, 0.0, //
-            0.0, 0.0, -1.0, //
             -1.0, 0.0, 0.0,
         );
         let palm_rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
-        let half_width = object.world_half_extent_m().y;
+        let height = match object {
+            ObjectConfig::O1 | ObjectConfig::O3 => 0.07,
+            ObjectConfig::O2 => 0.065,
+        };
         GraspPlan {
             palm_rotation,
-            palm_offset_m: Vector3::new(0.0, -half_width + 0.005, 0.045),
+            palm_offset_m: Vector3::new(-0.02, 0.0, height),
             approach_height_m: 0.08,
             lift_m: 0.10,
             open_rad: posture([0.0, 0.0, 0.0, 0.0], [1.0, 0.2, 0.0, 0.0]),
@@ -125,7 +129,27 @@ impl GraspScript {
             out.copy_from_slice(&q[..ARM_DOF]);
             Ok(out)
         };
-        let approach = solve(&palm_at(plan.approach_height_m), &home)?;
+        // The arm configuration with the most clearance above the table: the wrist above the
+        // hand, the forearm high (the UR5 reaches a pose in up to eight ways).
+        let clearance_chains: Vec<Chain> = ["forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link"].iter().filter_map(|l| Chain::new(urdf, l).ok()).collect();
+        let clearance = |q: &[f64; ARM_DOF]| clearance_chains.iter().map(|c| (base * c.forward(q)).translation.z).fold(f64::INFINITY, f64::min);
+        let mut best: Option<([f64; ARM_DOF], f64)> = None;
+        for shoulder in [-1.3, -1.9, -2.4] {
+            for elbow in [1.0, 1.9, 2.5] {
+                for wrist1 in [-1.571, -3.14, 0.0] {
+                    for wrist2 in [-1.571, 1.571] {
+                        let seed = [home[0], shoulder, elbow, wrist1, wrist2, home[5]];
+                        if let Ok(q) = solve(&palm_at(plan.approach_height_m), &seed) {
+                            let c = clearance(&q);
+                            if best.is_none_or(|(_, b)| c > b) {
+                                best = Some((q, c));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let (approach, _) = best.ok_or_else(|| SimError::Command("no arm solution for the approach pose".into()))?;
         let grasp = solve(&palm_at(0.0), &approach)?;
         let lift = solve(&palm_at(plan.lift_m), &grasp)?;
         Ok(GraspScript { hand_target: plan.open_rad, plan, home, approach, grasp, lift, t0_s: twin.time_s() })

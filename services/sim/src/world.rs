@@ -607,6 +607,12 @@ impl Twin {
         Ok(())
     }
 
+    /// The fixed scene's colliders (table, base plate, edges), in the scene's order.
+    #[must_use]
+    pub fn static_colliders(&self) -> &[ColliderHandle] {
+        &self.static_colliders
+    }
+
     /// Direct access for diagnostics and tests.
     #[must_use]
     pub fn physics(&self) -> &PhysicsWorld {
