@@ -8,7 +8,10 @@ use crate::{mesh::Mesh, variance::ColourMap};
 pub fn write_ply<W: Write>(out: &mut W, mesh: &Mesh, colours: &ColourMap) -> std::io::Result<()> {
     writeln!(out, "ply")?;
     writeln!(out, "format ascii 1.0")?;
-    writeln!(out, "comment GP implicit surface; variance of the normalised kernel (k(0) = 1)")?;
+    writeln!(
+        out,
+        "comment GP implicit surface; variance of the normalised kernel (k(0) = 1)"
+    )?;
     writeln!(out, "element vertex {}", mesh.vertices.len())?;
     for p in ["x", "y", "z", "nx", "ny", "nz", "variance"] {
         writeln!(out, "property float {p}")?;
@@ -23,7 +26,17 @@ pub fn write_ply<W: Write>(out: &mut W, mesh: &Mesh, colours: &ColourMap) -> std
         let n = mesh.normals.get(i).copied().unwrap_or([0.0; 3]);
         let var = mesh.variance.get(i).copied().unwrap_or(1.0);
         let [r, g, b] = colours.rgb(var);
-        writeln!(out, "{} {} {} {} {} {} {:e} {r} {g} {b}", v[0] as f32, v[1] as f32, v[2] as f32, n[0] as f32, n[1] as f32, n[2] as f32, var as f32)?;
+        writeln!(
+            out,
+            "{} {} {} {} {} {} {:e} {r} {g} {b}",
+            v[0] as f32,
+            v[1] as f32,
+            v[2] as f32,
+            n[0] as f32,
+            n[1] as f32,
+            n[2] as f32,
+            var as f32
+        )?;
     }
     for t in &mesh.triangles {
         writeln!(out, "3 {} {} {}", t[0], t[1], t[2])?;

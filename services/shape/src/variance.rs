@@ -34,7 +34,10 @@ pub struct ColourMap {
 
 impl Default for ColourMap {
     fn default() -> Self {
-        Self { low: 1e-5, high: 1.0 }
+        Self {
+            low: 1e-5,
+            high: 1.0,
+        }
     }
 }
 
