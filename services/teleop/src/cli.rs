@@ -21,6 +21,9 @@ pub enum Command {
     Run(RunArgs),
     /// Print a live table of links and streams, from the sites' monitors.
     Latency(LatencyArgs),
+    /// GP shape tools (offline reconstruction from a contacts file).
+    #[command(subcommand)]
+    Gp(GpCommand),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -110,6 +113,8 @@ pub struct LatencyArgs {
 pub enum BenchCommand {
     /// Round trip of a 64-byte command through the typed stack vs raw zenoh, side by side.
     Latency(BenchLatencyArgs),
+    /// GP shape estimator update times per stage (N = 100/300/1000, grids 32³/48³/64³).
+    Gp(BenchGpArgs),
     /// VR bridge: time from a mesh message on the bus to its frame leaving the bridge, and
     /// frame sizes, for 1k / 5k / 20k triangle meshes.
     Vr(BenchVrArgs),
@@ -139,6 +144,147 @@ pub struct BenchLatencyArgs {
     /// Number of alternating blocks the samples are split into (typed, raw, typed, …).
     #[arg(long, default_value_t = 10)]
     pub blocks: usize,
+    /// Print the figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum GpCommand {
+    /// Reconstruct the GP mesh of a contacts file (one `x,y,z` per line, metres) into a PLY.
+    Reconstruct(GpReconstructArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct GpReconstructArgs {
+    /// Contacts CSV: one contact per line, `x,y,z` in metres.
+    #[arg(long)]
+    pub contacts: PathBuf,
+    /// Centre of the prior sphere (m).
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
+    pub prior_center: String,
+    /// Radius of the prior sphere (m).
+    #[arg(long, value_name = "RHO", allow_hyphen_values = true)]
+    pub prior_radius: f64,
+    /// Reconstruction region (m).
+    #[arg(long, value_name = "XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX", allow_hyphen_values = true)]
+    pub bounds: String,
+    /// Samples per axis (at least 2).
+    #[arg(long, value_name = "N", allow_hyphen_values = true)]
+    pub grid: i64,
+    /// Kernel support R (m); default: the diagonal of the bounds.
+    #[arg(long, value_name = "R", allow_hyphen_values = true)]
+    pub kernel_radius: Option<f64>,
+    /// Observation noise variance (normalised kernel).
+    #[arg(long, value_name = "S2", default_value_t = 1e-4, allow_hyphen_values = true)]
+    pub noise_var: f64,
+    /// Output mesh (PLY with per-vertex variance).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Print one JSON line (vertex and face counts, time of each stage in ms).
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchGpArgs {
+    /// Contact counts N.
+    #[arg(long, value_delimiter = ',', default_values_t = [100, 300, 1000])]
+    pub contacts: Vec<usize>,
+    /// Grid sizes (samples per axis).
+    #[arg(long, value_delimiter = ',', default_values_t = [32, 48, 64])]
+    pub grids: Vec<usize>,
+    /// Timed updates per row.
+    #[arg(long, default_value_t = 15)]
+    pub iterations: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Also time dense grid sampling (what the narrow band is proven equal to).
+    #[arg(long)]
+    pub dense: bool,
+    /// The numpy reference script (services/shape/reference/gp_reference.py): run it on the
+    /// same contacts at the largest grid and print the ratio.
+    #[arg(long)]
+    pub reference: Option<PathBuf>,
+    /// Runs of the reference per N (its median is used).
+    #[arg(long, default_value_t = 3)]
+    pub reference_repeat: usize,
+    /// Python interpreter for the reference.
+    #[arg(long, default_value = "python3")]
+    pub python: String,
+    /// Print the figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    pub session: SessionArgs,
+    /// The site the recorder counts as (its clock stamps log_time).
+    #[arg(long, value_enum, default_value = "follower")]
+    pub site: SiteArg,
+    /// Service configuration: its `[<site>.recorder]` section, and its bus when no -e/-l is given.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Directory for the MCAP files (default: the config's, else ./recordings).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// One file for the whole run instead of one per trial.
+    #[arg(long)]
+    pub no_split: bool,
+    /// Close a chunk at least this often (ms, ≤ 1000): what a crash can lose.
+    #[arg(long)]
+    pub flush_interval_ms: Option<u64>,
+    /// The robot model to attach (default: urdf/ur5_allegro.urdf if it exists).
+    #[arg(long)]
+    pub urdf: Option<PathBuf>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Write the final per-stream counts (and CPU time) as JSON here.
+    #[arg(long)]
+    pub stats_json: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The MCAP recording.
+    pub file: PathBuf,
+    #[command(flatten)]
+    pub session: SessionArgs,
+    /// Playback speed: 1 is real time, 2 twice as fast.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Seconds to wait after declaring the publishers, before the first message.
+    #[arg(long, default_value_t = 0.5)]
+    pub lead_in_s: f64,
+    /// Replay only keys starting with this (repeatable), e.g. teleop/follower/gp.
+    #[arg(long)]
+    pub include: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// One row per trial (schema: services/analysis/TRIALS_CSV.md).
+    #[arg(long)]
+    pub trials: PathBuf,
+    /// Directory for the tables and figures (created if needed).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchRecorderArgs {
+    /// Seconds per measured block.
+    #[arg(long, default_value_t = 8.0)]
+    pub seconds: f64,
+    /// Pairs of blocks (without, with the recorder).
+    #[arg(long, default_value_t = 3)]
+    pub blocks: usize,
+    /// Keep the recordings in this directory.
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
     /// Print the figures as one JSON line as well.
     #[arg(long)]
     pub json: bool,

@@ -28,11 +28,14 @@ pub struct SiteConfig {
     /// Leader: the VR bridge (page address, HTTPS, scene, controller input).
     #[serde(default)]
     pub vr: teleop_vr_bridge::VrBridgeConfig,
+    /// Follower: the GP shape estimator (prior, bounds, grid, R, σ², merge spacing, cap, rate).
+    #[serde(default)]
+    pub gp: teleop_follower::gp_estimator::GpEstimatorConfig,
 }
 
 impl Default for SiteConfig {
     fn default() -> Self {
-        Self { bus: BusConfig::default(), services: Vec::new(), monitor: MonitorConfig::default(), vr: teleop_vr_bridge::VrBridgeConfig::default() }
+        Self { bus: BusConfig::default(), services: Vec::new(), monitor: MonitorConfig::default(), vr: teleop_vr_bridge::VrBridgeConfig::default(), gp: teleop_follower::gp_estimator::GpEstimatorConfig::default() }
     }
 }
 

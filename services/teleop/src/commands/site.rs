@@ -15,7 +15,7 @@ use crate::config::SiteConfig;
 pub fn default_services(site: Site) -> Vec<&'static str> {
     match site {
         Site::Leader => vec!["monitor", "vr"],
-        Site::Follower => vec!["monitor", "echo"],
+        Site::Follower => vec!["monitor", "echo", "gp"],
     }
 }
 
@@ -63,6 +63,11 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
                 spawn(&mut tasks, service, &bus, shutdown);
             }
             "echo" if site == Site::Follower => spawn(&mut tasks, EchoService, &bus, shutdown),
+            "gp" if site == Site::Follower => {
+                let service = teleop_follower::gp_estimator::GpEstimatorService::new(config.gp.clone())
+                    .map_err(|e| anyhow::anyhow!("[follower.gp] configuration: {e}"))?;
+                spawn(&mut tasks, service, &bus, shutdown);
+            }
             "vr" if site == Site::Leader => {
                 let service = teleop_vr_bridge::VrBridge::new(config.vr.clone());
                 vr = Some(service.handle());
