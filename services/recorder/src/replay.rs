@@ -39,14 +39,21 @@ pub struct ReplayOptions {
 
 impl Default for ReplayOptions {
     fn default() -> Self {
-        Self { speed: 1.0, lead_in: Duration::from_millis(500), include: Vec::new() }
+        Self {
+            speed: 1.0,
+            lead_in: Duration::from_millis(500),
+            include: Vec::new(),
+        }
     }
 }
 
 impl ReplayOptions {
     pub fn validate(&self) -> Result<(), RecorderError> {
         if !self.speed.is_finite() || self.speed <= 0.0 || self.speed > 1000.0 {
-            return Err(RecorderError::ReplayOptions(format!("speed {} (must be > 0 and ≤ 1000)", self.speed)));
+            return Err(RecorderError::ReplayOptions(format!(
+                "speed {} (must be > 0 and ≤ 1000)",
+                self.speed
+            )));
         }
         Ok(())
     }
@@ -85,12 +92,19 @@ fn qos_of(channel: &mcap::Channel<'_>, table: &ChannelTable) -> Qos {
 }
 
 /// Replays `path` on `bus`, until the end or until `shutdown` fires.
-pub async fn replay(bus: &Bus, path: &Path, options: ReplayOptions, shutdown: Shutdown) -> Result<ReplayReport, RecorderError> {
+pub async fn replay(
+    bus: &Bus,
+    path: &Path,
+    options: ReplayOptions,
+    shutdown: Shutdown,
+) -> Result<ReplayReport, RecorderError> {
     let session = bus.session().clone();
     let path = path.to_owned();
-    tokio::task::spawn_blocking(move || replay_blocking(&session, &path, &options, &|| shutdown.is_triggered()))
-        .await
-        .map_err(|e| RecorderError::WriterThread(format!("replay task failed: {e}")))?
+    tokio::task::spawn_blocking(move || {
+        replay_blocking(&session, &path, &options, &|| shutdown.is_triggered())
+    })
+    .await
+    .map_err(|e| RecorderError::WriterThread(format!("replay task failed: {e}")))?
 }
 
 /// The same, on the calling thread (which it blocks for the length of the recording).
@@ -109,13 +123,19 @@ pub fn replay_blocking(
     let mut first_last: Option<(u64, u64)> = None;
     let (total, _) = read::for_each_message(path, |m| {
         if options.includes(&m.channel.topic) {
-            channels.entry(m.channel.topic.clone()).or_insert_with(|| qos_of(&m.channel, &table));
-            first_last = Some(first_last.map_or((m.log_time, m.log_time), |(a, b)| (a.min(m.log_time), b.max(m.log_time))));
+            channels
+                .entry(m.channel.topic.clone())
+                .or_insert_with(|| qos_of(&m.channel, &table));
+            first_last = Some(first_last.map_or((m.log_time, m.log_time), |(a, b)| {
+                (a.min(m.log_time), b.max(m.log_time))
+            }));
         }
         ControlFlow::Continue(())
     })?;
     if total == 0 || channels.is_empty() {
-        return Err(RecorderError::EmptyRecording { path: path.to_owned() });
+        return Err(RecorderError::EmptyRecording {
+            path: path.to_owned(),
+        });
     }
     let mut publishers = HashMap::new();
     for (topic, qos) in &channels {
@@ -157,7 +177,9 @@ pub fn replay_blocking(
     let mut stopped_early = false;
     let start = Instant::now();
     for (topic, log_time, data) in rx.iter() {
-        let Some(publisher) = publishers.get(&topic) else { continue };
+        let Some(publisher) = publishers.get(&topic) else {
+            continue;
+        };
         let log0 = *first_log.get_or_insert(log_time);
         // Never back in time: a clock step in the recording replays as "at once".
         let offset_ns = log_time.saturating_sub(log0).max(last_offset_ns);
@@ -176,7 +198,9 @@ pub fn replay_blocking(
         *per_topic.entry(topic).or_insert(0) += 1;
     }
     drop(rx);
-    let (_, end) = reader.join().map_err(|_| RecorderError::WriterThread("replay reader panicked".into()))??;
+    let (_, end) = reader
+        .join()
+        .map_err(|_| RecorderError::WriterThread("replay reader panicked".into()))??;
     if let Some(e) = publish_error {
         return Err(e);
     }

@@ -24,6 +24,12 @@ pub enum Command {
     /// GP shape tools (offline reconstruction from a contacts file).
     #[command(subcommand)]
     Gp(GpCommand),
+    /// Record every stream of both sites into MCAP files (one per trial), joining a running system.
+    Record(RecordArgs),
+    /// Republish a recording on the bus with its original timing.
+    Replay(ReplayArgs),
+    /// Table I, Table II (two-way ANOVA) and Fig. 4/5 from a trials CSV.
+    Report(ReportArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -111,6 +117,9 @@ pub struct LatencyArgs {
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// The recorder under a synthetic full-system load: CPU of the control services with and
+    /// without it, its own CPU, and whether the recordings miss any message.
+    Recorder(BenchRecorderArgs),
     /// Round trip of a 64-byte command through the typed stack vs raw zenoh, side by side.
     Latency(BenchLatencyArgs),
     /// GP shape estimator update times per stage (N = 100/300/1000, grids 32³/48³/64³).
@@ -212,6 +221,79 @@ pub struct BenchGpArgs {
     /// Python interpreter for the reference.
     #[arg(long, default_value = "python3")]
     pub python: String,
+    /// Print the figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    pub session: SessionArgs,
+    /// The site the recorder counts as (its clock stamps log_time).
+    #[arg(long, value_enum, default_value = "follower")]
+    pub site: SiteArg,
+    /// Service configuration: its `[<site>.recorder]` section, and its bus when no -e/-l is given.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Directory for the MCAP files (default: the config's, else ./recordings).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// One file for the whole run instead of one per trial.
+    #[arg(long)]
+    pub no_split: bool,
+    /// Close a chunk at least this often (ms, ≤ 1000): what a crash can lose.
+    #[arg(long)]
+    pub flush_interval_ms: Option<u64>,
+    /// The robot model to attach (default: urdf/ur5_allegro.urdf if it exists).
+    #[arg(long)]
+    pub urdf: Option<PathBuf>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Write the final per-stream counts (and CPU time) as JSON here.
+    #[arg(long)]
+    pub stats_json: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The MCAP recording.
+    pub file: PathBuf,
+    #[command(flatten)]
+    pub session: SessionArgs,
+    /// Playback speed: 1 is real time, 2 twice as fast.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Seconds to wait after declaring the publishers, before the first message.
+    #[arg(long, default_value_t = 0.5)]
+    pub lead_in_s: f64,
+    /// Replay only keys starting with this (repeatable), e.g. teleop/follower/gp.
+    #[arg(long)]
+    pub include: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// One row per trial (schema: services/analysis/TRIALS_CSV.md).
+    #[arg(long)]
+    pub trials: PathBuf,
+    /// Directory for the tables and figures (created if needed).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchRecorderArgs {
+    /// Seconds per measured block.
+    #[arg(long, default_value_t = 8.0)]
+    pub seconds: f64,
+    /// Pairs of blocks (without, with the recorder).
+    #[arg(long, default_value_t = 3)]
+    pub blocks: usize,
+    /// Keep the recordings in this directory.
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
     /// Print the figures as one JSON line as well.
     #[arg(long)]
     pub json: bool,

@@ -31,11 +31,15 @@ pub struct SiteConfig {
     /// Follower: the GP shape estimator (prior, bounds, grid, R, σ², merge spacing, cap, rate).
     #[serde(default)]
     pub gp: teleop_follower::gp_estimator::GpEstimatorConfig,
+    /// Either site: the MCAP recorder (output directory, flush interval, compression, URDF),
+    /// used where `services` lists "recorder".
+    #[serde(default)]
+    pub recorder: teleop_recorder::RecorderConfig,
 }
 
 impl Default for SiteConfig {
     fn default() -> Self {
-        Self { bus: BusConfig::default(), services: Vec::new(), monitor: MonitorConfig::default(), vr: teleop_vr_bridge::VrBridgeConfig::default(), gp: teleop_follower::gp_estimator::GpEstimatorConfig::default() }
+        Self { bus: BusConfig::default(), services: Vec::new(), monitor: MonitorConfig::default(), vr: teleop_vr_bridge::VrBridgeConfig::default(), gp: teleop_follower::gp_estimator::GpEstimatorConfig::default(), recorder: teleop_recorder::RecorderConfig::default() }
     }
 }
 

@@ -2,10 +2,14 @@
 
 mod bench_gp;
 mod bench_latency;
+mod bench_recorder;
 mod bench_vr;
 mod demo;
 mod gp;
 mod latency;
+mod record;
+mod replay;
+mod report;
 mod site;
 mod up;
 
@@ -17,9 +21,13 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Up(args) => up::run_up(args),
         Command::Run(args) => up::run_one(args),
         Command::Latency(args) => latency::run(args),
+        Command::Record(args) => record::run(args),
+        Command::Replay(args) => replay::run(args),
+        Command::Report(args) => report::run(args),
         Command::Gp(cmd) => gp::run(cmd),
         Command::Bench(bench) => match bench {
             BenchCommand::Latency(args) => bench_latency::run(args),
+            BenchCommand::Recorder(args) => bench_recorder::run(args),
             BenchCommand::Gp(args) => bench_gp::run(args),
             BenchCommand::Vr(args) => bench_vr::run(args),
         },

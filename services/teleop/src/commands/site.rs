@@ -26,6 +26,8 @@ pub fn known_services(site: Site) -> Vec<&'static str> {
         // Test scene for the VR page while no follower publishes one (`teleop demo --synthetic-scene`).
         known.push(teleop_vr_bridge::synth::SERVICE);
     }
+    // Not started by default: recording is a choice, made per site in `services`.
+    known.push(teleop_recorder::SERVICE);
     known
 }
 
@@ -76,6 +78,14 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
             teleop_vr_bridge::synth::SERVICE if site == Site::Follower => {
                 let scene = teleop_vr_bridge::synth::SynthConfig { urdf: config.vr.urdf.clone(), ..Default::default() };
                 spawn(&mut tasks, teleop_vr_bridge::synth::SyntheticScene::new(scene), &bus, shutdown);
+            }
+            teleop_recorder::SERVICE => {
+                // The recording carries the configuration it was made with: this site's section.
+                let text = toml::to_string(config).unwrap_or_else(|e| format!("# configuration not serialisable: {e}\n"));
+                let context = teleop_recorder::RecordingContext::new(site)
+                    .with_config(format!("{site}.toml"), text)
+                    .with_urdf(config.recorder.urdf.as_deref());
+                spawn(&mut tasks, teleop_recorder::RecorderService::new(config.recorder.clone(), context), &bus, shutdown);
             }
             other => bail!("unknown service '{other}' on the {site} site (known: {})", known_services(site).join(", ")),
         }
