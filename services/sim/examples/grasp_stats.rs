@@ -4,12 +4,35 @@ use teleop_sim::scripted::{GraspScript, Phase};
 use teleop_sim::{ObjectConfig, Twin, TwinConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let object: ObjectConfig = std::env::args().nth(1).unwrap_or_else(|| "O1".into()).parse()?;
-    let runs: u64 = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(20);
+    let object: ObjectConfig = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "O1".into())
+        .parse()?;
+    let runs: u64 = std::env::args()
+        .nth(2)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20);
     let mut ok = 0;
     for seed in 0..runs {
-        let mut twin = Twin::new(TwinConfig { object, seed, ..TwinConfig::default() })?;
-        let mut script = GraspScript::new(&twin)?;
+        let mut twin = Twin::new(TwinConfig {
+            object,
+            seed,
+            ..TwinConfig::default()
+        })?;
+        let mut plan = teleop_sim::scripted::GraspPlan::for_object(object);
+        if let Some(h) = std::env::var("GRASP_HEIGHT")
+            .ok()
+            .and_then(|s| s.parse().ok())
+        {
+            plan.palm_offset_m.z = h;
+        }
+        if let Some(x) = std::env::var("GRASP_X").ok().and_then(|s| s.parse().ok()) {
+            plan.palm_offset_m.x = x;
+        }
+        if let Some(x) = std::env::var("GRASP_KP").ok().and_then(|s| s.parse().ok()) {
+            plan.kp_nm_rad = x;
+        }
+        let mut script = GraspScript::with_plan(&twin, plan)?;
         let z0 = twin.ground_truth().object_pose.translation.z;
         let mut hold_start = None;
         while !script.done(&twin) {
@@ -24,7 +47,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let slip = hold_start.map_or(f64::NAN, |h| (end - h).norm());
         let good = lift > 0.08 && slip < 0.01;
         ok += u32::from(good);
-        println!("{object} seed {seed}: lift {lift:.4} m, slip during hold {slip:.4} m, stop {:?} {}", twin.arm_state().protective_stop, if good { "ok" } else { "FAIL" });
+        println!(
+            "{object} seed {seed}: lift {lift:.4} m, slip during hold {slip:.4} m, stop {:?} {}",
+            twin.arm_state().protective_stop,
+            if good { "ok" } else { "FAIL" }
+        );
     }
     println!("{object}: {ok}/{runs}");
     Ok(())

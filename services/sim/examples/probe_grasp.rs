@@ -4,9 +4,19 @@ use teleop_sim::scripted::{GraspScript, Phase};
 use teleop_sim::{ObjectConfig, Twin, TwinConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let object: ObjectConfig = std::env::args().nth(1).unwrap_or_else(|| "O1".into()).parse()?;
-    let seed: u64 = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(0);
-    let mut twin = Twin::new(TwinConfig { object, seed, ..TwinConfig::default() })?;
+    let object: ObjectConfig = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "O1".into())
+        .parse()?;
+    let seed: u64 = std::env::args()
+        .nth(2)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let mut twin = Twin::new(TwinConfig {
+        object,
+        seed,
+        ..TwinConfig::default()
+    })?;
     let mut script = GraspScript::new(&twin)?;
     let z0 = twin.ground_truth().object_pose.translation.z;
     let mut last = Phase::Approach;
@@ -16,15 +26,39 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         twin.step();
         k += 1;
         let (phase, _) = script.phase(&twin);
-        if std::env::var_os("PROBE_CONTACTS").is_some() && twin.arm_state().protective_stop.is_some() && k % 500 == 1 {
+        if std::env::var_os("PROBE_CONTACTS").is_some()
+            && twin.arm_state().protective_stop.is_some()
+            && k % 500 == 1
+        {
             let w = twin.physics();
             for (si, sc) in twin.static_colliders().iter().enumerate() {
                 for pair in w.narrow_phase.contact_pairs_with(*sc) {
-                    let other = if pair.collider1 == *sc { pair.collider2 } else { pair.collider1 };
-                    let Some(c) = w.colliders.get(other) else { continue };
-                    let depth = pair.solver_manifolds().iter().flat_map(|m| m.points.iter()).map(|p| -p.dist).fold(f32::MIN, f32::max);
-                    let imp: f32 = pair.solver_manifolds().iter().flat_map(|m| m.points.iter()).map(|p| p.data.impulse).sum();
-                    println!("   static {} touches collider at {:?} (body {:?}) depth {depth} impulse {imp}", twin.scene().statics[si].name, c.position().translation, c.parent());
+                    let other = if pair.collider1 == *sc {
+                        pair.collider2
+                    } else {
+                        pair.collider1
+                    };
+                    let Some(c) = w.colliders.get(other) else {
+                        continue;
+                    };
+                    let depth = pair
+                        .solver_manifolds()
+                        .iter()
+                        .flat_map(|m| m.points.iter())
+                        .map(|p| -p.dist)
+                        .fold(f32::MIN, f32::max);
+                    let imp: f32 = pair
+                        .solver_manifolds()
+                        .iter()
+                        .flat_map(|m| m.points.iter())
+                        .map(|p| p.data.impulse)
+                        .sum();
+                    println!(
+                        "   static {} touches collider at {:?} (body {:?}) depth {depth} impulse {imp}",
+                        twin.scene().statics[si].name,
+                        c.position().translation,
+                        c.parent()
+                    );
                 }
             }
         }
@@ -36,7 +70,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let tips = twin.fingertip_poses();
             let mut dz = Vec::new();
             for (i, tip) in twin.tactile().fingertips.iter().enumerate() {
-                let m = tip.raw.iter().enumerate().map(|(j, r)| (f64::from(r[2]) - twin.tactile_array().rest_counts(i, j).map_or(0.0, |x| x[2])).abs()).fold(0.0, f64::max);
+                let m = tip
+                    .raw
+                    .iter()
+                    .enumerate()
+                    .map(|(j, r)| {
+                        (f64::from(r[2])
+                            - twin.tactile_array().rest_counts(i, j).map_or(0.0, |x| x[2]))
+                        .abs()
+                    })
+                    .fold(0.0, f64::max);
                 dz.push(m.round());
             }
             println!(
@@ -49,9 +92,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 gt.object_pose.translation.z,
                 a.protective_stop,
                 a.scene_force_n,
-                h.q_rad.iter().map(|q| (q * 100.0).round() / 100.0).collect::<Vec<_>>(),
-                tips.iter().map(|p| ((p.translation.z - gt.object_pose.translation.z) * 1000.0).round()).collect::<Vec<_>>(),
-                tips.iter().map(|p| ((p.translation.x - gt.object_pose.translation.x) * 1000.0).round()).collect::<Vec<_>>(),
+                h.q_rad
+                    .iter()
+                    .map(|q| (q * 100.0).round() / 100.0)
+                    .collect::<Vec<_>>(),
+                tips.iter()
+                    .map(|p| ((p.translation.z - gt.object_pose.translation.z) * 1000.0).round())
+                    .collect::<Vec<_>>(),
+                tips.iter()
+                    .map(|p| ((p.translation.x - gt.object_pose.translation.x) * 1000.0).round())
+                    .collect::<Vec<_>>(),
                 dz
             );
         }

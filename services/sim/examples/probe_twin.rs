@@ -7,7 +7,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for k in 0..5 {
         let a = twin.arm_state();
         let h = twin.hand_state();
-        println!("step {k}: arm q {:?}\n  tcp {:?}\n  hand q {:?}", a.q_rad, a.tcp_pose.translation.vector.as_slice(), &h.q_rad[..4]);
+        println!(
+            "step {k}: arm q {:?}\n  tcp {:?}\n  hand q {:?}",
+            a.q_rad,
+            a.tcp_pose.translation.vector.as_slice(),
+            &h.q_rad[..4]
+        );
         twin.step();
     }
     Ok(())

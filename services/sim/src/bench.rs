@@ -31,7 +31,12 @@ pub struct BenchReport {
 }
 
 /// Runs `blocks` blocks of `steps_per_block` steps of a scripted grasp on `object`.
-pub fn run(config: TwinConfig, object: ObjectConfig, blocks: usize, steps_per_block: usize) -> Result<BenchReport, SimError> {
+pub fn run(
+    config: TwinConfig,
+    object: ObjectConfig,
+    blocks: usize,
+    steps_per_block: usize,
+) -> Result<BenchReport, SimError> {
     let mut config = config;
     config.object = object;
     let mut twin = Twin::new(config)?;

@@ -18,7 +18,10 @@ pub fn to_wire(gt: &GroundTruth) -> v1::GroundTruth {
         header: None,
         object: gt.object.to_wire() as i32,
         object_pose: Some(convert::pose(&gt.object_pose)),
-        object_velocity: Some(v1::Twist { linear_m_s: Some(convert::vec3(&gt.linear_velocity_m_s)), angular_rad_s: Some(convert::vec3(&gt.angular_velocity_rad_s)) }),
+        object_velocity: Some(v1::Twist {
+            linear_m_s: Some(convert::vec3(&gt.linear_velocity_m_s)),
+            angular_rad_s: Some(convert::vec3(&gt.angular_velocity_rad_s)),
+        }),
         object_size_m: Some(convert::vec3(&gt.object_size_m)),
         target_pose: Some(convert::pose(&gt.target_pose)),
     }
@@ -59,7 +62,9 @@ impl Service for GroundTruthPublisher {
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
             return Err(Box::new(GroundTruthError::BadRate(self.rate_hz)));
         }
-        let publisher = bus.publisher(&keys::GROUND_TRUTH, keys::GROUND_TRUTH.service).await?;
+        let publisher = bus
+            .publisher(&keys::GROUND_TRUTH, keys::GROUND_TRUTH.service)
+            .await?;
         let _presence = bus.declare_presence(keys::GROUND_TRUTH.service).await?;
         let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / self.rate_hz));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);

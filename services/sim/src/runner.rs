@@ -23,7 +23,11 @@ pub struct RunnerConfig {
 
 impl Default for RunnerConfig {
     fn default() -> Self {
-        Self { speed: 1.0, max_lag_s: 0.05, report_period_s: 5.0 }
+        Self {
+            speed: 1.0,
+            max_lag_s: 0.05,
+            report_period_s: 5.0,
+        }
     }
 }
 
@@ -55,7 +59,9 @@ pub struct SharedTwin {
     shared: Arc<Shared>,
 }
 
-fn relock<'a, T>(r: Result<MutexGuard<'a, T>, PoisonError<MutexGuard<'a, T>>>) -> MutexGuard<'a, T> {
+fn relock<'a, T>(
+    r: Result<MutexGuard<'a, T>, PoisonError<MutexGuard<'a, T>>>,
+) -> MutexGuard<'a, T> {
     // A panic while holding the lock leaves a twin that is still a valid world.
     r.unwrap_or_else(PoisonError::into_inner)
 }
@@ -63,7 +69,13 @@ fn relock<'a, T>(r: Result<MutexGuard<'a, T>, PoisonError<MutexGuard<'a, T>>>) -
 impl SharedTwin {
     #[must_use]
     pub fn new(twin: Twin) -> Self {
-        Self { shared: Arc::new(Shared { twin: Mutex::new(twin), stepped: Condvar::new(), stats: Mutex::new(RunnerStats::default()) }) }
+        Self {
+            shared: Arc::new(Shared {
+                twin: Mutex::new(twin),
+                stepped: Condvar::new(),
+                stats: Mutex::new(RunnerStats::default()),
+            }),
+        }
     }
 
     /// Runs `f` with the twin locked (keep it short: the physics waits).
@@ -77,16 +89,32 @@ impl SharedTwin {
     #[must_use]
     pub fn wait_step(&self, after_step: u64, timeout: Duration) -> Option<u64> {
         let guard = relock(self.shared.twin.lock());
-        let (guard, result) = self.shared.stepped.wait_timeout_while(guard, timeout, |t| t.step_index() <= after_step).unwrap_or_else(PoisonError::into_inner);
-        if result.timed_out() && guard.step_index() <= after_step { None } else { Some(guard.step_index()) }
+        let (guard, result) = self
+            .shared
+            .stepped
+            .wait_timeout_while(guard, timeout, |t| t.step_index() <= after_step)
+            .unwrap_or_else(PoisonError::into_inner);
+        if result.timed_out() && guard.step_index() <= after_step {
+            None
+        } else {
+            Some(guard.step_index())
+        }
     }
 
     /// Waits for the next controller cycle after `after_cycle`; returns its index.
     #[must_use]
     pub fn wait_cycle(&self, after_cycle: u64, timeout: Duration) -> Option<u64> {
         let guard = relock(self.shared.twin.lock());
-        let (guard, result) = self.shared.stepped.wait_timeout_while(guard, timeout, |t| t.cycle_index() <= after_cycle).unwrap_or_else(PoisonError::into_inner);
-        if result.timed_out() && guard.cycle_index() <= after_cycle { None } else { Some(guard.cycle_index()) }
+        let (guard, result) = self
+            .shared
+            .stepped
+            .wait_timeout_while(guard, timeout, |t| t.cycle_index() <= after_cycle)
+            .unwrap_or_else(PoisonError::into_inner);
+        if result.timed_out() && guard.cycle_index() <= after_cycle {
+            None
+        } else {
+            Some(guard.cycle_index())
+        }
     }
 
     #[must_use]
@@ -110,9 +138,15 @@ impl Runner {
         let thread = {
             let twin = twin.clone();
             let stop = stop.clone();
-            std::thread::Builder::new().name("twin-physics".into()).spawn(move || step_loop(&twin, &config, &stop))?
+            std::thread::Builder::new()
+                .name("twin-physics".into())
+                .spawn(move || step_loop(&twin, &config, &stop))?
         };
-        Ok(Runner { twin, stop, thread: Some(thread) })
+        Ok(Runner {
+            twin,
+            stop,
+            thread: Some(thread),
+        })
     }
 
     #[must_use]
@@ -141,7 +175,11 @@ impl Drop for Runner {
 
 fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
     let dt = twin.with(|t| t.dt_s());
-    let speed = if config.speed.is_finite() && config.speed > 0.0 { config.speed } else { 1.0 };
+    let speed = if config.speed.is_finite() && config.speed > 0.0 {
+        config.speed
+    } else {
+        1.0
+    };
     let period = Duration::from_secs_f64(dt / speed);
     let max_lag = Duration::from_secs_f64(config.max_lag_s.max(dt));
     let report = Duration::from_secs_f64(config.report_period_s.max(0.1));
@@ -169,7 +207,10 @@ fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
             std::thread::sleep(next - now);
         } else if now - next > max_lag {
             behind += 1;
-            tracing::warn!(lag_ms = (now - next).as_secs_f64() * 1e3, "twin physics fell behind real time; dropping the backlog");
+            tracing::warn!(
+                lag_ms = (now - next).as_secs_f64() * 1e3,
+                "twin physics fell behind real time; dropping the backlog"
+            );
             next = now;
         }
         next += period;
@@ -182,14 +223,29 @@ fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
                 steps,
                 sim_time_s: sim_time,
                 real_time_factor: sim / wall.as_secs_f64(),
-                capacity_factor: if window_busy.is_zero() { 0.0 } else { sim / window_busy.as_secs_f64() },
+                capacity_factor: if window_busy.is_zero() {
+                    0.0
+                } else {
+                    sim / window_busy.as_secs_f64()
+                },
                 mean_step_us: window_busy.as_secs_f64() * 1e6 / window_steps.max(1) as f64,
                 max_step_us: window_max.as_secs_f64() * 1e6,
                 behind_events: behind,
             };
-            tracing::info!(rtf = stats.real_time_factor, capacity = stats.capacity_factor, mean_step_us = stats.mean_step_us, max_step_us = stats.max_step_us, behind, "twin physics");
+            tracing::info!(
+                rtf = stats.real_time_factor,
+                capacity = stats.capacity_factor,
+                mean_step_us = stats.mean_step_us,
+                max_step_us = stats.max_step_us,
+                behind,
+                "twin physics"
+            );
             if stats.real_time_factor < 0.95 * speed {
-                tracing::warn!(rtf = stats.real_time_factor, wanted = speed, "twin physics is slower than requested");
+                tracing::warn!(
+                    rtf = stats.real_time_factor,
+                    wanted = speed,
+                    "twin physics is slower than requested"
+                );
             }
             *relock(twin.shared.stats.lock()) = stats;
             window_start = Instant::now();

@@ -126,7 +126,14 @@ impl FingertipLayout {
     /// bent around `pad`'s x axis on a cylinder of radius `curvature_radius_m` (a fingertip's
     /// rounded skin).
     #[must_use]
-    pub fn grid(name: &str, pad: &Isometry3<f64>, rows: usize, cols: usize, pitch_m: f64, curvature_radius_m: f64) -> Self {
+    pub fn grid(
+        name: &str,
+        pad: &Isometry3<f64>,
+        rows: usize,
+        cols: usize,
+        pitch_m: f64,
+        curvature_radius_m: f64,
+    ) -> Self {
         let mut taxels = Vec::with_capacity(rows * cols);
         for r in 0..rows {
             for c in 0..cols {
@@ -135,13 +142,20 @@ impl FingertipLayout {
                 // Arc length u along the pad's y, wrapped on the cylinder.
                 let angle = u / curvature_radius_m;
                 let local = Isometry3::new(
-                    Vector3::new(v, curvature_radius_m * angle.sin(), curvature_radius_m * (angle.cos() - 1.0)),
+                    Vector3::new(
+                        v,
+                        curvature_radius_m * angle.sin(),
+                        curvature_radius_m * (angle.cos() - 1.0),
+                    ),
                     Vector3::new(-angle, 0.0, 0.0),
                 );
                 taxels.push(pad * local);
             }
         }
-        Self { name: name.to_owned(), taxels }
+        Self {
+            name: name.to_owned(),
+            taxels,
+        }
     }
 }
 
@@ -182,7 +196,10 @@ pub struct TactileArray {
 
 impl std::fmt::Debug for TactileArray {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("TactileArray").field("layout", &self.config.layout).field("tips", &self.tips.len()).finish()
+        f.debug_struct("TactileArray")
+            .field("layout", &self.config.layout)
+            .field("tips", &self.tips.len())
+            .finish()
     }
 }
 
@@ -196,10 +213,34 @@ fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
 impl TactileArray {
     #[must_use]
     pub fn new(config: TactileConfig, layouts: &[FingertipLayout], seed: u64) -> Self {
-        let mut a = Self { config, tips: Vec::new(), rng: ChaCha8Rng::seed_from_u64(seed), accumulated_steps: 0, next_sample_s: 0.0, sample: TactileSample { time_s: 0.0, index: 0, fingertips: Vec::new() } };
+        let mut a = Self {
+            config,
+            tips: Vec::new(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            accumulated_steps: 0,
+            next_sample_s: 0.0,
+            sample: TactileSample {
+                time_s: 0.0,
+                index: 0,
+                fingertips: Vec::new(),
+            },
+        };
         a.tips = layouts
             .iter()
-            .map(|l| (l.name.clone(), l.taxels.iter().map(|f| TaxelState { frame: *f, rest: [0.0; 3], drift: [0.0; 3], accumulated: Vector3::zeros() }).collect()))
+            .map(|l| {
+                (
+                    l.name.clone(),
+                    l.taxels
+                        .iter()
+                        .map(|f| TaxelState {
+                            frame: *f,
+                            rest: [0.0; 3],
+                            drift: [0.0; 3],
+                            accumulated: Vector3::zeros(),
+                        })
+                        .collect(),
+                )
+            })
             .collect();
         a.reset(seed);
         a
@@ -213,7 +254,8 @@ impl TactileArray {
         for (_, taxels) in &mut self.tips {
             for t in taxels.iter_mut() {
                 for axis in 0..3 {
-                    t.rest[axis] = self.config.rest_counts[axis] + spread * (2.0 * self.rng.random::<f64>() - 1.0);
+                    t.rest[axis] = self.config.rest_counts[axis]
+                        + spread * (2.0 * self.rng.random::<f64>() - 1.0);
                     t.drift[axis] = drift0 * gaussian(&mut self.rng);
                 }
                 t.accumulated = Vector3::zeros();
@@ -224,7 +266,14 @@ impl TactileArray {
         self.sample = TactileSample {
             time_s: 0.0,
             index: 0,
-            fingertips: self.tips.iter().map(|(name, taxels)| FingertipReading { name: name.clone(), raw: vec![[0; 3]; taxels.len()] }).collect(),
+            fingertips: self
+                .tips
+                .iter()
+                .map(|(name, taxels)| FingertipReading {
+                    name: name.clone(),
+                    raw: vec![[0; 3]; taxels.len()],
+                })
+                .collect(),
         };
         self.write_sample(0.0);
     }
@@ -242,12 +291,17 @@ impl TactileArray {
     /// The taxel frames of fingertip `tip` (in its link frame).
     #[must_use]
     pub fn taxel_frames(&self, tip: usize) -> Vec<Isometry3<f64>> {
-        self.tips.get(tip).map(|(_, t)| t.iter().map(|s| s.frame).collect()).unwrap_or_default()
+        self.tips
+            .get(tip)
+            .map(|(_, t)| t.iter().map(|s| s.frame).collect())
+            .unwrap_or_default()
     }
 
     /// Adds one physics step's contacts of fingertip `tip`.
     pub fn add_contacts(&mut self, tip: usize, contacts: &[TipContact]) {
-        let Some((_, taxels)) = self.tips.get_mut(tip) else { return };
+        let Some((_, taxels)) = self.tips.get_mut(tip) else {
+            return;
+        };
         let two_sigma2 = 2.0 * self.config.spread_m * self.config.spread_m;
         for c in contacts {
             for t in taxels.iter_mut() {
@@ -301,8 +355,14 @@ impl TactileArray {
             for (j, t) in taxels.iter_mut().enumerate() {
                 let f = t.accumulated / n;
                 for axis in 0..3 {
-                    let v = t.rest[axis] + t.drift[axis] + cfg.gain_counts_per_n[axis] * f[axis] + cfg.noise_counts * gaussian(&mut self.rng);
-                    out[j][axis] = v.round().clamp(f64::from(cfg.min_counts), f64::from(cfg.max_counts)) as i32;
+                    let v = t.rest[axis]
+                        + t.drift[axis]
+                        + cfg.gain_counts_per_n[axis] * f[axis]
+                        + cfg.noise_counts * gaussian(&mut self.rng);
+                    out[j][axis] = v
+                        .round()
+                        .clamp(f64::from(cfg.min_counts), f64::from(cfg.max_counts))
+                        as i32;
                 }
                 t.accumulated = Vector3::zeros();
             }
@@ -321,7 +381,10 @@ impl TactileArray {
     /// The noise-free rest reading of a taxel (what an offset capture converges to).
     #[must_use]
     pub fn rest_counts(&self, tip: usize, taxel: usize) -> Option<[f64; 3]> {
-        self.tips.get(tip).and_then(|(_, t)| t.get(taxel)).map(|t| t.rest)
+        self.tips
+            .get(tip)
+            .and_then(|(_, t)| t.get(taxel))
+            .map(|t| t.rest)
     }
 }
 
@@ -350,21 +413,41 @@ mod tests {
     fn pressing_raises_the_normal_axis_near_the_contact_and_not_elsewhere() {
         let mut a = TactileArray::new(TactileConfig::paper(), &layout(), 7);
         let rest: Vec<[i32; 3]> = a.sample().fingertips[0].raw.clone();
-        let press = [TipContact { point_m: a.taxel_frames(0)[0].translation.vector.into(), force_n: Vector3::new(0.0, 0.0, -2.0) }];
+        let press = [TipContact {
+            point_m: a.taxel_frames(0)[0].translation.vector.into(),
+            force_n: Vector3::new(0.0, 0.0, -2.0),
+        }];
         run(&mut a, 100, &press, 0.0);
         let s = a.sample();
         let dz = s.fingertips[0].raw[0][2] - rest[0][2];
         assert!(dz > 400, "normal rise {dz}");
         for (j, r) in s.fingertips[1].raw.iter().enumerate() {
             let rest_b = a.rest_counts(1, j).expect("taxel");
-            assert!((f64::from(r[2]) - rest_b[2]).abs() < 60.0, "untouched tip moved: {r:?} vs {rest_b:?}");
+            assert!(
+                (f64::from(r[2]) - rest_b[2]).abs() < 60.0,
+                "untouched tip moved: {r:?} vs {rest_b:?}"
+            );
         }
     }
 
     #[test]
     fn readings_saturate_at_the_converter_range() {
-        let mut a = TactileArray::new(TactileConfig::uskin(), &[FingertipLayout::grid("a", &Isometry3::identity(), 4, 4, 0.0045, 0.012)], 1);
-        let press = [TipContact { point_m: Point3::origin(), force_n: Vector3::new(0.0, 0.0, -500.0) }];
+        let mut a = TactileArray::new(
+            TactileConfig::uskin(),
+            &[FingertipLayout::grid(
+                "a",
+                &Isometry3::identity(),
+                4,
+                4,
+                0.0045,
+                0.012,
+            )],
+            1,
+        );
+        let press = [TipContact {
+            point_m: Point3::origin(),
+            force_n: Vector3::new(0.0, 0.0, -500.0),
+        }];
         run(&mut a, 20, &press, 0.0);
         assert!(a.sample().fingertips[0].raw.iter().any(|r| r[2] == 65535));
         let rest = a.rest_counts(0, 0).expect("taxel");
@@ -400,7 +483,10 @@ mod tests {
         run(&mut a, 1000, &[], 0.0);
         let after = a.sample().fingertips[0].raw[0];
         for axis in 0..3 {
-            assert!((after[axis] - first[axis]).abs() < 20, "{first:?} → {after:?}");
+            assert!(
+                (after[axis] - first[axis]).abs() < 20,
+                "{first:?} → {after:?}"
+            );
         }
     }
 }

@@ -13,7 +13,9 @@ use crate::error::SimError;
 use crate::math::{pose_from_na, pose_to_na, vec_from_na, vec_to_na};
 use crate::robot::{HAND_DOF, Robot, RobotConfig, SCENE_GROUP};
 use crate::scene::{BOX_MASS_KG, BOX_SIZE_M, ObjectConfig, Scene, SceneLayout};
-use crate::tactile::{FingertipLayout, TactileArray, TactileConfig, TactileSample, TaxelLayoutKind, TipContact};
+use crate::tactile::{
+    FingertipLayout, TactileArray, TactileConfig, TactileSample, TaxelLayoutKind, TipContact,
+};
 
 /// Everything that defines a twin.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -68,15 +70,24 @@ impl Default for TwinConfig {
 impl TwinConfig {
     fn validate(&self) -> Result<usize, SimError> {
         if !(self.physics_hz.is_finite() && self.physics_hz >= 100.0) {
-            return Err(SimError::Config(format!("physics_hz {} must be ≥ 100", self.physics_hz)));
+            return Err(SimError::Config(format!(
+                "physics_hz {} must be ≥ 100",
+                self.physics_hz
+            )));
         }
         let ratio = self.physics_hz / self.arm.cycle_hz;
         let steps = ratio.round();
         if !(self.arm.cycle_hz > 0.0 && steps >= 1.0 && (ratio - steps).abs() < 1e-6) {
-            return Err(SimError::Config(format!("the controller cycle {} Hz must divide the physics rate {} Hz", self.arm.cycle_hz, self.physics_hz)));
+            return Err(SimError::Config(format!(
+                "the controller cycle {} Hz must divide the physics rate {} Hz",
+                self.arm.cycle_hz, self.physics_hz
+            )));
         }
         if !(self.tactile.sample_rate_hz > 0.0 && self.tactile.sample_rate_hz <= self.physics_hz) {
-            return Err(SimError::Config(format!("tactile sample rate {} Hz out of (0, physics rate]", self.tactile.sample_rate_hz)));
+            return Err(SimError::Config(format!(
+                "tactile sample rate {} Hz out of (0, physics rate]",
+                self.tactile.sample_rate_hz
+            )));
         }
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         Ok(steps as usize)
@@ -158,6 +169,8 @@ pub struct Twin {
     arm_qd: [f64; ARM_DOF],
     tactile: TactileArray,
     tip_contacts: Vec<TipContact>,
+    /// Total contact force on each fingertip during the last step, N.
+    tip_force_n: Vec<f64>,
     step_index: u64,
     cycle_index: u64,
     scene_force_n: f64,
@@ -169,7 +182,10 @@ pub struct Twin {
 
 impl std::fmt::Debug for Twin {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Twin").field("object", &self.scene.object).field("time_s", &self.time_s()).finish_non_exhaustive()
+        f.debug_struct("Twin")
+            .field("object", &self.scene.object)
+            .field("time_s", &self.time_s())
+            .finish_non_exhaustive()
     }
 }
 
@@ -179,7 +195,10 @@ impl Twin {
         let urdf = match &config.robot {
             Some(rc) => {
                 let path = rc.resolve_urdf();
-                Some(urdf_rs::read_file(&path).map_err(|e| SimError::Urdf(format!("{}: {e}", path.display())))?)
+                Some(
+                    urdf_rs::read_file(&path)
+                        .map_err(|e| SimError::Urdf(format!("{}: {e}", path.display())))?,
+                )
             }
             None => None,
         };
@@ -190,7 +209,11 @@ impl Twin {
     pub fn with_urdf(config: TwinConfig, urdf: Option<urdf_rs::Robot>) -> Result<Twin, SimError> {
         let steps_per_cycle = config.validate()?;
         let base_pose = Isometry3::from_parts(
-            Translation3::new(config.robot_base_xyz_m[0], config.robot_base_xyz_m[1], config.robot_base_xyz_m[2]),
+            Translation3::new(
+                config.robot_base_xyz_m[0],
+                config.robot_base_xyz_m[1],
+                config.robot_base_xyz_m[2],
+            ),
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), config.robot_base_yaw_rad),
         );
         let arm = ArmController::new(config.arm.clone());
@@ -212,6 +235,7 @@ impl Twin {
             arm_qd: [0.0; ARM_DOF],
             tactile,
             tip_contacts: Vec::with_capacity(64),
+            tip_force_n: Vec::new(),
             step_index: 0,
             cycle_index: 0,
             scene_force_n: 0.0,
@@ -246,33 +270,69 @@ impl Twin {
         let scene = Scene::build(cfg.object, &cfg.scene);
         let mut statics = Vec::new();
         for s in &scene.statics {
-            let friction = if s.name == "table" { cfg.table_friction } else { cfg.base_friction };
+            let friction = if s.name == "table" {
+                cfg.table_friction
+            } else {
+                cfg.base_friction
+            };
             #[allow(clippy::cast_possible_truncation)]
-            let collider = ColliderBuilder::cuboid(s.half_extent_m.x as f32, s.half_extent_m.y as f32, s.half_extent_m.z as f32)
-                .translation(vec_from_na(&s.center_m))
-                .friction(friction as f32)
-                .solver_groups(InteractionGroups::new(SCENE_GROUP, Group::ALL, InteractionTestMode::And));
+            let collider = ColliderBuilder::cuboid(
+                s.half_extent_m.x as f32,
+                s.half_extent_m.y as f32,
+                s.half_extent_m.z as f32,
+            )
+            .translation(vec_from_na(&s.center_m))
+            .friction(friction as f32)
+            .solver_groups(InteractionGroups::new(
+                SCENE_GROUP,
+                Group::ALL,
+                InteractionTestMode::And,
+            ));
             statics.push(world.insert_collider(collider, None));
         }
 
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6f62_6a65_6374_5f30);
         let j = cfg.scene.start_jitter_m;
         let jy = cfg.scene.start_jitter_yaw_rad;
-        let jitter = Isometry3::new(Vector3::new(j * (2.0 * rng.random::<f64>() - 1.0), j * (2.0 * rng.random::<f64>() - 1.0), 0.0), Vector3::new(0.0, 0.0, jy * (2.0 * rng.random::<f64>() - 1.0)));
+        let jitter = Isometry3::new(
+            Vector3::new(
+                j * (2.0 * rng.random::<f64>() - 1.0),
+                j * (2.0 * rng.random::<f64>() - 1.0),
+                0.0,
+            ),
+            Vector3::new(0.0, 0.0, jy * (2.0 * rng.random::<f64>() - 1.0)),
+        );
         // The jitter acts in the table plane around the box's centre.
-        let box_start = Isometry3::from_parts(Translation3::from(scene.box_start.translation.vector + jitter.translation.vector), jitter.rotation * scene.box_start.rotation);
+        let box_start = Isometry3::from_parts(
+            Translation3::from(scene.box_start.translation.vector + jitter.translation.vector),
+            jitter.rotation * scene.box_start.rotation,
+        );
         let [sx, sy, sz] = BOX_SIZE_M;
         #[allow(clippy::cast_possible_truncation)]
-        let box_body = world.insert_body(RigidBodyBuilder::dynamic().pose(pose_from_na(&box_start)));
+        let box_body =
+            world.insert_body(RigidBodyBuilder::dynamic().pose(pose_from_na(&box_start)));
         #[allow(clippy::cast_possible_truncation)]
-        world.insert_collider(ColliderBuilder::cuboid(0.5 * sx as f32, 0.5 * sy as f32, 0.5 * sz as f32).mass(BOX_MASS_KG as f32).friction(cfg.box_friction as f32), Some(box_body));
+        world.insert_collider(
+            ColliderBuilder::cuboid(0.5 * sx as f32, 0.5 * sy as f32, 0.5 * sz as f32)
+                .mass(BOX_MASS_KG as f32)
+                .friction(cfg.box_friction as f32),
+            Some(box_body),
+        );
 
         let robot = match (&cfg.robot, &self.urdf) {
             (Some(rc), Some(urdf)) => Some(Robot::build(&mut world, rc, urdf, &self.base_pose)?),
             _ => None,
         };
 
-        let layouts: Vec<FingertipLayout> = robot.as_ref().map(|r| r.fingertips.iter().map(|tip| fingertip_layout(tip, &cfg.tactile)).collect()).unwrap_or_default();
+        let layouts: Vec<FingertipLayout> = robot
+            .as_ref()
+            .map(|r| {
+                r.fingertips
+                    .iter()
+                    .map(|tip| fingertip_layout(tip, &cfg.tactile))
+                    .collect()
+            })
+            .unwrap_or_default();
         self.tactile = TactileArray::new(cfg.tactile.clone(), &layouts, cfg.seed);
         self.arm = ArmController::new(cfg.arm.clone());
         if let Some(r) = &robot {
@@ -283,6 +343,7 @@ impl Twin {
         self.box_body = box_body;
         self.box_start = box_start;
         self.static_colliders = statics;
+        self.tip_force_n = vec![0.0; robot.as_ref().map_or(0, |r| r.fingertips.len())];
         self.robot = robot;
         self.hand_torque = [0.0; HAND_DOF];
         self.arm_qd = [0.0; ARM_DOF];
@@ -385,7 +446,11 @@ impl Twin {
             rb.reset_torques(false);
             if let Some(p) = self.push {
                 if now < p.until_s {
-                    rb.add_force_at_point(vec_from_na(&p.force_n), vec_from_na(&p.point_m.coords), true);
+                    rb.add_force_at_point(
+                        vec_from_na(&p.force_n),
+                        vec_from_na(&p.point_m.coords),
+                        true,
+                    );
                 } else {
                     self.push = None;
                 }
@@ -404,33 +469,56 @@ impl Twin {
         let inv_dt = 1.0 / self.dt_s;
         for (k, tip) in robot.fingertips.iter().enumerate() {
             self.tip_contacts.clear();
-            let Some(rb) = self.world.bodies.get(tip.body) else { continue };
+            let Some(rb) = self.world.bodies.get(tip.body) else {
+                continue;
+            };
             let tip_world = pose_to_na(rb.position()) * tip.tip_in_body;
             for &ch in &tip.colliders {
                 for pair in self.world.narrow_phase.contact_pairs_with(ch) {
                     let tip_is_first = pair.collider1 == ch;
-                    let Some(other) = self.world.colliders.get(if tip_is_first { pair.collider2 } else { pair.collider1 }) else { continue };
+                    let Some(other) = self.world.colliders.get(if tip_is_first {
+                        pair.collider2
+                    } else {
+                        pair.collider1
+                    }) else {
+                        continue;
+                    };
                     // Fingers touching each other are not sensed: the skin faces the object.
                     if other.parent().is_some_and(|p| robot.bodies.contains(&p)) {
                         continue;
                     }
-                    let Some(c1) = self.world.colliders.get(pair.collider1) else { continue };
+                    let Some(c1) = self.world.colliders.get(pair.collider1) else {
+                        continue;
+                    };
                     for m in pair.solver_manifolds() {
                         let n = vec_to_na(m.data.normal);
                         for p in &m.points {
                             if p.data.impulse <= 0.0 {
                                 continue;
                             }
-                            let world_p = pose_to_na(c1.position()) * Point3::from(vec_to_na(p.local_p1));
+                            let world_p =
+                                pose_to_na(c1.position()) * Point3::from(vec_to_na(p.local_p1));
                             // The solver's impulses act on collider 1 along −normal.
-                            let on_first = -n * f64::from(p.data.impulse) * inv_dt + vec_to_na(p.data.warmstart_tangent_world) * inv_dt;
+                            let on_first = -n * f64::from(p.data.impulse) * inv_dt
+                                + vec_to_na(p.data.warmstart_tangent_world) * inv_dt;
                             let on_tip = if tip_is_first { on_first } else { -on_first };
-                            self.tip_contacts.push(TipContact { point_m: tip_world.inverse_transform_point(&world_p), force_n: tip_world.inverse_transform_vector(&on_tip) });
+                            self.tip_contacts.push(TipContact {
+                                point_m: tip_world.inverse_transform_point(&world_p),
+                                force_n: tip_world.inverse_transform_vector(&on_tip),
+                            });
                         }
                     }
                 }
             }
             self.tactile.add_contacts(k, &self.tip_contacts);
+            if let Some(f) = self.tip_force_n.get_mut(k) {
+                *f = self
+                    .tip_contacts
+                    .iter()
+                    .map(|c| c.force_n)
+                    .sum::<Vector3<f64>>()
+                    .norm();
+            }
         }
         let now = self.time_s();
         self.tactile.end_step(now);
@@ -445,7 +533,11 @@ impl Twin {
         let mut worst: f64 = 0.0;
         for &sc in &self.static_colliders {
             for pair in self.world.narrow_phase.contact_pairs_with(sc) {
-                let other = if pair.collider1 == sc { pair.collider2 } else { pair.collider1 };
+                let other = if pair.collider1 == sc {
+                    pair.collider2
+                } else {
+                    pair.collider1
+                };
                 if !robot.colliders.contains(&other) {
                     continue;
                 }
@@ -462,7 +554,10 @@ impl Twin {
         }
         self.scene_force_n = worst;
         if worst > self.config.arm.protective_stop_force_n && self.arm.stopped().is_none() {
-            tracing::warn!(force_n = worst, "protective stop: the robot presses on the scene");
+            tracing::warn!(
+                force_n = worst,
+                "protective stop: the robot presses on the scene"
+            );
             self.arm.protective_stop(StopReason::Contact);
             self.stop_force_n = worst;
         }
@@ -507,9 +602,19 @@ impl Twin {
                 q[i] = Robot::joint_state(&self.world, j).0;
             }
             qd = self.arm_qd;
-            tcp = self.base_pose.inverse() * Robot::body_pose(&self.world, robot.tool_body, &robot.tool_in_body);
+            tcp = self.base_pose.inverse()
+                * Robot::body_pose(&self.world, robot.tool_body, &robot.tool_in_body);
         }
-        ArmState { q_rad: q, qd_rad_s: qd, target_q_rad: self.arm.setpoint(), target_qd_rad_s: self.arm.velocity(), tcp_pose: tcp, protective_stop: self.arm.stopped(), scene_force_n: self.scene_force_n, stop_force_n: self.stop_force_n }
+        ArmState {
+            q_rad: q,
+            qd_rad_s: qd,
+            target_q_rad: self.arm.setpoint(),
+            target_qd_rad_s: self.arm.velocity(),
+            tcp_pose: tcp,
+            protective_stop: self.arm.stopped(),
+            scene_force_n: self.scene_force_n,
+            stop_force_n: self.stop_force_n,
+        }
     }
 
     // ---- hand ----
@@ -521,7 +626,9 @@ impl Twin {
             self.rejected_commands += 1;
             return Err(SimError::Command("hand torque is not finite".into()));
         }
-        let Some(robot) = &self.robot else { return Err(SimError::NoRobot) };
+        let Some(robot) = &self.robot else {
+            return Err(SimError::NoRobot);
+        };
         for (i, (t, j)) in torque_nm.iter().zip(&robot.hand).enumerate() {
             self.hand_torque[i] = t.clamp(-j.effort_nm, j.effort_nm);
         }
@@ -530,7 +637,11 @@ impl Twin {
 
     #[must_use]
     pub fn hand_state(&self) -> HandState {
-        let mut s = HandState { q_rad: [0.0; HAND_DOF], qd_rad_s: [0.0; HAND_DOF], torque_nm: self.hand_torque };
+        let mut s = HandState {
+            q_rad: [0.0; HAND_DOF],
+            qd_rad_s: [0.0; HAND_DOF],
+            torque_nm: self.hand_torque,
+        };
         if let Some(robot) = &self.robot {
             for (i, j) in robot.hand.iter().enumerate() {
                 let (q, v) = Robot::joint_state(&self.world, j);
@@ -544,7 +655,10 @@ impl Twin {
     /// (lower, upper) limit of each hand joint, rad.
     #[must_use]
     pub fn hand_limits(&self) -> Vec<(f64, f64)> {
-        self.robot.as_ref().map(|r| r.hand.iter().map(|j| (j.lower_rad, j.upper_rad)).collect()).unwrap_or_default()
+        self.robot
+            .as_ref()
+            .map(|r| r.hand.iter().map(|j| (j.lower_rad, j.upper_rad)).collect())
+            .unwrap_or_default()
     }
 
     /// The robot's structure (joints, fingertips), when there is one.
@@ -556,10 +670,25 @@ impl Twin {
     /// World pose of each fingertip link.
     #[must_use]
     pub fn fingertip_poses(&self) -> Vec<Isometry3<f64>> {
-        self.robot.as_ref().map(|r| r.fingertips.iter().map(|t| Robot::body_pose(&self.world, t.body, &t.tip_in_body)).collect()).unwrap_or_default()
+        self.robot
+            .as_ref()
+            .map(|r| {
+                r.fingertips
+                    .iter()
+                    .map(|t| Robot::body_pose(&self.world, t.body, &t.tip_in_body))
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 
     // ---- tactile ----
+
+    /// The total contact force on fingertip `tip` during the last step (the truth the sensor
+    /// model sees), N.
+    #[must_use]
+    pub fn fingertip_force_n(&self, tip: usize) -> f64 {
+        self.tip_force_n.get(tip).copied().unwrap_or(0.0)
+    }
 
     /// The latest tactile sample of every fingertip.
     #[must_use]
@@ -580,7 +709,13 @@ impl Twin {
             .world
             .bodies
             .get(self.box_body)
-            .map(|rb| (pose_to_na(rb.position()), vec_to_na(rb.linvel()), vec_to_na(rb.angvel())))
+            .map(|rb| {
+                (
+                    pose_to_na(rb.position()),
+                    vec_to_na(rb.linvel()),
+                    vec_to_na(rb.angvel()),
+                )
+            })
             .unwrap_or((Isometry3::identity(), Vector3::zeros(), Vector3::zeros()));
         GroundTruth {
             time_s: self.time_s(),
@@ -595,12 +730,25 @@ impl Twin {
 
     /// Pushes the box with `force_n` at world point `point_m` for `duration_s` of simulated
     /// time (a disturbance for tests and demonstrations).
-    pub fn push_object(&mut self, force_n: Vector3<f64>, point_m: Point3<f64>, duration_s: f64) -> Result<(), SimError> {
-        if !(force_n.iter().all(|v| v.is_finite()) && point_m.iter().all(|v| v.is_finite()) && duration_s.is_finite() && duration_s >= 0.0) {
+    pub fn push_object(
+        &mut self,
+        force_n: Vector3<f64>,
+        point_m: Point3<f64>,
+        duration_s: f64,
+    ) -> Result<(), SimError> {
+        if !(force_n.iter().all(|v| v.is_finite())
+            && point_m.iter().all(|v| v.is_finite())
+            && duration_s.is_finite()
+            && duration_s >= 0.0)
+        {
             self.rejected_commands += 1;
             return Err(SimError::Command("push is not finite".into()));
         }
-        self.push = Some(Push { force_n, point_m, until_s: self.time_s() + duration_s });
+        self.push = Some(Push {
+            force_n,
+            point_m,
+            until_s: self.time_s() + duration_s,
+        });
         if let Some(rb) = self.world.bodies.get_mut(self.box_body) {
             rb.wake_up(true);
         }
@@ -625,7 +773,10 @@ impl Twin {
 fn fingertip_layout(tip: &crate::robot::Fingertip, cfg: &TactileConfig) -> FingertipLayout {
     let n = cfg.layout.taxels_per_fingertip();
     if tip.urdf_taxels.len() == n {
-        return FingertipLayout { name: tip.name.clone(), taxels: tip.urdf_taxels.clone() };
+        return FingertipLayout {
+            name: tip.name.clone(),
+            taxels: tip.urdf_taxels.clone(),
+        };
     }
     let (rows, cols) = match cfg.layout {
         TaxelLayoutKind::Paper4 => (2, 2),
@@ -635,10 +786,22 @@ fn fingertip_layout(tip: &crate::robot::Fingertip, cfg: &TactileConfig) -> Finge
     // one's orientation), else on the tip's palmar side.
     let pad = if let Some(first) = tip.urdf_taxels.first() {
         #[allow(clippy::cast_precision_loss)]
-        let mean = tip.urdf_taxels.iter().map(|t| t.translation.vector).sum::<Vector3<f64>>() / tip.urdf_taxels.len() as f64;
+        let mean = tip
+            .urdf_taxels
+            .iter()
+            .map(|t| t.translation.vector)
+            .sum::<Vector3<f64>>()
+            / tip.urdf_taxels.len() as f64;
         Isometry3::from_parts(Translation3::from(mean), first.rotation)
     } else {
         Isometry3::translation(0.0, 0.0, tip.radius_m)
     };
-    FingertipLayout::grid(&tip.name, &pad, rows, cols, cfg.pitch_m, tip.radius_m.max(0.005))
+    FingertipLayout::grid(
+        &tip.name,
+        &pad,
+        rows,
+        cols,
+        cfg.pitch_m,
+        tip.radius_m.max(0.005),
+    )
 }

@@ -5,7 +5,10 @@
 use teleop_sim::{ARM_DOF, ObjectConfig, StopReason, Twin, TwinConfig};
 
 fn twin(cycle_hz: f64) -> Twin {
-    let mut cfg = TwinConfig { object: ObjectConfig::O1, ..TwinConfig::default() };
+    let mut cfg = TwinConfig {
+        object: ObjectConfig::O1,
+        ..TwinConfig::default()
+    };
     cfg.arm.cycle_hz = cycle_hz;
     Twin::new(cfg).expect("twin builds")
 }
@@ -20,7 +23,8 @@ fn path(home: &[f64; ARM_DOF], time_s: f64, amplitude: f64, freq_hz: f64) -> [f6
     let ramp = (time_s / 0.5).min(1.0);
     let ramp = ramp * ramp * (3.0 - 2.0 * ramp);
     for (i, v) in q.iter_mut().enumerate() {
-        *v += ramp * amplitude * (std::f64::consts::TAU * freq_hz * time_s + i as f64).sin() - ramp * amplitude * (i as f64).sin();
+        *v += ramp * amplitude * (std::f64::consts::TAU * freq_hz * time_s + i as f64).sin()
+            - ramp * amplitude * (i as f64).sin();
     }
     q
 }
@@ -108,8 +112,18 @@ fn pressing_into_the_table_raises_a_protective_stop_and_freezes_the_arm() {
         }
     }
     let s = t.arm_state();
-    assert_eq!(s.protective_stop, Some(StopReason::Contact), "no stop; tcp z went {} → {}", start_tcp_z, s.tcp_pose.translation.z);
-    assert!(s.stop_force_n > t.config().arm.protective_stop_force_n, "stop at {} N", s.stop_force_n);
+    assert_eq!(
+        s.protective_stop,
+        Some(StopReason::Contact),
+        "no stop; tcp z went {} → {}",
+        start_tcp_z,
+        s.tcp_pose.translation.z
+    );
+    assert!(
+        s.stop_force_n > t.config().arm.protective_stop_force_n,
+        "stop at {} N",
+        s.stop_force_n
+    );
     let held = s.q_rad;
     q[1] += 0.5;
     for _ in 0..50 {
@@ -118,7 +132,10 @@ fn pressing_into_the_table_raises_a_protective_stop_and_freezes_the_arm() {
     }
     let after = t.arm_state().q_rad;
     for i in 0..ARM_DOF {
-        assert!((after[i] - held[i]).abs() < 1e-3, "joint {i} moved while stopped");
+        assert!(
+            (after[i] - held[i]).abs() < 1e-3,
+            "joint {i} moved while stopped"
+        );
     }
     assert!(stopped_at.is_some());
     t.unlock_protective_stop();

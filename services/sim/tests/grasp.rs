@@ -1,0 +1,172 @@
+//! The scripted grasp through the public API (PD torques on the fingers, servo targets for the
+//! arm): close around the box, lift 10 cm, hold 5 s, on 20 seeds per configuration. The
+//! touching fingertips' readings rise clearly above rest while the others stay in the noise.
+//! And determinism: same seed and commands, same trajectory. Simulated time only.
+
+use teleop_sim::scripted::{GraspScript, Phase};
+use teleop_sim::{ObjectConfig, Twin, TwinConfig};
+
+const RUNS: u64 = 20;
+
+struct Outcome {
+    held: bool,
+    lift_m: f64,
+    /// Per fingertip: largest |normal − rest| during the hold, in counts.
+    tip_rise: Vec<f64>,
+    /// Per fingertip: whether the physics had it touching the box during the hold.
+    tip_touching: Vec<bool>,
+}
+
+fn normal_deviation(twin: &Twin, tip: usize) -> f64 {
+    let s = &twin.tactile().fingertips[tip];
+    s.raw
+        .iter()
+        .enumerate()
+        .map(|(j, r)| {
+            (f64::from(r[2])
+                - twin
+                    .tactile_array()
+                    .rest_counts(tip, j)
+                    .map_or(0.0, |x| x[2]))
+            .abs()
+        })
+        .fold(0.0, f64::max)
+}
+
+fn run(object: ObjectConfig, seed: u64) -> Outcome {
+    let mut twin = Twin::new(TwinConfig {
+        object,
+        seed,
+        ..TwinConfig::default()
+    })
+    .expect("twin");
+    let mut script = GraspScript::new(&twin).expect("plan");
+    let z0 = twin.ground_truth().object_pose.translation.z;
+    let tips = twin.tactile().fingertips.len();
+    let mut rise = vec![0.0_f64; tips];
+    let mut touching = vec![false; tips];
+    let mut hold_start = None;
+    while !script.done(&twin) {
+        script.command(&mut twin).expect("commands accepted");
+        twin.step();
+        if script.phase(&twin).0 == Phase::Hold {
+            let gt = twin.ground_truth().object_pose.translation.vector;
+            hold_start.get_or_insert(gt);
+            for (k, r) in rise.iter_mut().enumerate() {
+                *r = r.max(normal_deviation(&twin, k));
+            }
+            for (k, t) in touching.iter_mut().enumerate() {
+                *t |= twin.fingertip_force_n(k) > 0.2;
+            }
+        }
+    }
+    let end = twin.ground_truth().object_pose.translation.vector;
+    let slip = hold_start.map_or(f64::INFINITY, |h| (end - h).norm());
+    let lift = end.z - z0;
+    Outcome {
+        held: lift > 0.08 && slip < 0.01 && twin.arm_state().protective_stop.is_none(),
+        lift_m: lift,
+        tip_rise: rise,
+        tip_touching: touching,
+    }
+}
+
+fn check(object: ObjectConfig, needed: u64) {
+    let mut held = 0;
+    let noise_bound = 60.0;
+    for seed in 0..RUNS {
+        let o = run(object, seed);
+        if o.held {
+            held += 1;
+            // The tactile check: every fingertip either touches (clearly above rest) or does
+            // not (within the noise and drift of its rest reading).
+            assert!(
+                o.tip_touching.iter().filter(|t| **t).count() >= 2,
+                "{object} seed {seed}: fewer than two tips on the box"
+            );
+            for (k, (rise, touching)) in o.tip_rise.iter().zip(&o.tip_touching).enumerate() {
+                if *touching {
+                    assert!(
+                        *rise > 150.0,
+                        "{object} seed {seed}: touching tip {k} reads only {rise} counts above rest"
+                    );
+                } else {
+                    assert!(
+                        *rise < noise_bound,
+                        "{object} seed {seed}: free tip {k} moved {rise} counts"
+                    );
+                }
+            }
+        } else {
+            eprintln!("{object} seed {seed}: dropped (lift {:.3} m)", o.lift_m);
+        }
+    }
+    eprintln!("{object}: box held in {held}/{RUNS} runs");
+    assert!(
+        held >= needed,
+        "{object}: held in {held}/{RUNS} runs, needed {needed}"
+    );
+}
+
+#[test]
+fn o1_grasp_lift_hold_keeps_the_box_in_19_of_20_runs() {
+    check(ObjectConfig::O1, 19);
+}
+
+#[test]
+fn o2_grasp_lift_hold_keeps_the_box_in_19_of_20_runs() {
+    check(ObjectConfig::O2, 19);
+}
+
+#[test]
+fn o3_grasp_lift_hold_keeps_the_box_in_19_of_20_runs() {
+    check(ObjectConfig::O3, 19);
+}
+
+fn trajectory(seed: u64, steps: usize) -> Vec<[f64; 13]> {
+    let mut twin = Twin::new(TwinConfig {
+        object: ObjectConfig::O1,
+        seed,
+        ..TwinConfig::default()
+    })
+    .expect("twin");
+    let mut script = GraspScript::new(&twin).expect("plan");
+    let mut out = Vec::new();
+    for k in 0..steps {
+        script.command(&mut twin).expect("commands");
+        twin.step();
+        if k % 50 == 0 {
+            let gt = twin.ground_truth();
+            let p = gt.object_pose.translation.vector;
+            let q = gt.object_pose.rotation.coords;
+            let h = twin.hand_state();
+            let raw = twin.tactile().fingertips[0].raw[0];
+            out.push([
+                p.x,
+                p.y,
+                p.z,
+                q.x,
+                q.y,
+                q.z,
+                q.w,
+                twin.arm_state().q_rad[1],
+                h.q_rad[1],
+                h.q_rad[13],
+                f64::from(raw[0]),
+                f64::from(raw[1]),
+                f64::from(raw[2]),
+            ]);
+        }
+    }
+    out
+}
+
+#[test]
+fn same_seed_and_commands_give_the_same_trajectory_bit_for_bit() {
+    // Through the approach, the closing and the start of the lift: contacts, friction, tactile.
+    let a = trajectory(7, 6000);
+    let b = trajectory(7, 6000);
+    assert_eq!(a, b);
+    let c = trajectory(8, 6000);
+    assert_ne!(a, c, "another seed gives another run");
+}
