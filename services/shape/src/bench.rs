@@ -176,7 +176,7 @@ pub fn bench_case(
     let Ok(grid) = GridSpec::new(scene.bounds, grid_n) else {
         return Vec::new();
     };
-    let all = scene.contacts(n + 10, plan.seed ^ (n as u64) << 8);
+    let all = scene.contacts(n + 10, plan.seed ^ ((n as u64) << 8));
     let (base, extra) = all.split_at(n.min(all.len()));
     let mut ws = McWorkspace::default();
     let mut full = Vec::with_capacity(plan.iterations);

@@ -118,15 +118,15 @@ fn vertex_normals(ev: &FieldEvaluator, mesh: &Mesh) -> Vec<[f64; 3]> {
         .zip(mesh.vertices.par_chunks(128))
         .for_each(|(g, v)| ev.gradients(v, g));
     let mut fallback: Option<Vec<[f64; 3]>> = None;
-    for i in 0..grads.len() {
-        let n = crate::kernel::norm(grads[i]);
+    for (i, g) in grads.iter_mut().enumerate() {
+        let n = crate::kernel::norm(*g);
         if n > 1e-12 {
-            grads[i] = grads[i].map(|x| x / n);
+            *g = g.map(|x| x / n);
         } else {
             let faces = fallback.get_or_insert_with(|| face_normal_sums(mesh));
             let f = faces[i];
             let fnorm = crate::kernel::norm(f);
-            grads[i] = if fnorm > 0.0 {
+            *g = if fnorm > 0.0 {
                 f.map(|x| x / fnorm)
             } else {
                 [0.0, 0.0, 1.0]

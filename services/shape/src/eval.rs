@@ -160,10 +160,10 @@ impl WithSimd for ValuesOp<'_> {
             let py = simd.splat_f64s(x[1]);
             let pz = simd.splat_f64s(x[2]);
             let mut acc = simd.splat_f64s(0.0);
-            for i in 0..cx.len() {
-                let dx = simd.sub_f64s(px, cx[i]);
-                let dy = simd.sub_f64s(py, cy[i]);
-                let dz = simd.sub_f64s(pz, cz[i]);
+            for (((&xc, &yc), &zc), &ai) in cx.iter().zip(cy).zip(cz).zip(al) {
+                let dx = simd.sub_f64s(px, xc);
+                let dy = simd.sub_f64s(py, yc);
+                let dz = simd.sub_f64s(pz, zc);
                 let r2 =
                     simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
                 let s = simd.min_f64s(simd.mul_f64s(simd.sqrt_f64s(r2), inv_r), one);
@@ -172,7 +172,7 @@ impl WithSimd for ValuesOp<'_> {
                     simd.mul_add_f64s(two, s, minus_three),
                     one,
                 );
-                acc = simd.mul_add_f64s(al[i], k, acc);
+                acc = simd.mul_add_f64s(ai, k, acc);
             }
             *o = ev.prior.value(*x) + simd.reduce_sum_f64s(acc);
         }
@@ -205,15 +205,15 @@ impl WithSimd for GradientsOp<'_> {
             let mut gx = simd.splat_f64s(0.0);
             let mut gy = gx;
             let mut gz = gx;
-            for i in 0..cx.len() {
-                let dx = simd.sub_f64s(px, cx[i]);
-                let dy = simd.sub_f64s(py, cy[i]);
-                let dz = simd.sub_f64s(pz, cz[i]);
+            for (((&xc, &yc), &zc), &ai) in cx.iter().zip(cy).zip(cz).zip(al) {
+                let dx = simd.sub_f64s(px, xc);
+                let dy = simd.sub_f64s(py, yc);
+                let dz = simd.sub_f64s(pz, zc);
                 let r2 =
                     simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
                 let s = simd.min_f64s(simd.mul_f64s(simd.sqrt_f64s(r2), inv_r), one);
                 // (6/R²)(s − 1) vanishes beyond the support because s is clamped at 1.
-                let f = simd.mul_f64s(al[i], simd.mul_f64s(c6, simd.sub_f64s(s, one)));
+                let f = simd.mul_f64s(ai, simd.mul_f64s(c6, simd.sub_f64s(s, one)));
                 gx = simd.mul_add_f64s(f, dx, gx);
                 gy = simd.mul_add_f64s(f, dy, gy);
                 gz = simd.mul_add_f64s(f, dz, gz);
@@ -272,10 +272,10 @@ impl WithSimd for TaylorOp<'_> {
         let (mut hxx, mut hxy, mut hxz, mut hyy, mut hyz, mut hzz) =
             (zero, zero, zero, zero, zero, zero);
         let (mut smooth, mut far) = (zero, zero);
-        for i in 0..cx.len() {
-            let dx = simd.sub_f64s(px, cx[i]);
-            let dy = simd.sub_f64s(py, cy[i]);
-            let dz = simd.sub_f64s(pz, cz[i]);
+        for ((((&xc, &yc), &zc), &ai), &bi) in cx.iter().zip(cy).zip(cz).zip(al).zip(ab) {
+            let dx = simd.sub_f64s(px, xc);
+            let dy = simd.sub_f64s(py, yc);
+            let dz = simd.sub_f64s(pz, zc);
             let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
             let r = simd.sqrt_f64s(r2);
             let s = simd.min_f64s(simd.mul_f64s(r, inv_r), one);
@@ -284,12 +284,12 @@ impl WithSimd for TaylorOp<'_> {
                 simd.mul_add_f64s(two, s, minus_three),
                 one,
             );
-            val = simd.mul_add_f64s(al[i], k, val);
+            val = simd.mul_add_f64s(ai, k, val);
             // Far: the support boundary may cross the block, where the Taylor model fails.
             let is_far = simd.greater_than_or_equal_f64s(r, reach);
-            let a = simd.select_f64s(is_far, zero, al[i]);
-            smooth = simd.add_f64s(smooth, simd.select_f64s(is_far, zero, ab[i]));
-            far = simd.add_f64s(far, simd.select_f64s(is_far, ab[i], zero));
+            let a = simd.select_f64s(is_far, zero, ai);
+            smooth = simd.add_f64s(smooth, simd.select_f64s(is_far, zero, bi));
+            far = simd.add_f64s(far, simd.select_f64s(is_far, bi, zero));
             // ∇k = (6/R²)(s−1) d,  ∇²k = (6/(R³ r)) d dᵀ + (6/R²)(s−1) I.
             let f = simd.mul_f64s(a, simd.mul_f64s(c6r2, simd.sub_f64s(s, one)));
             gx = simd.mul_add_f64s(f, dx, gx);

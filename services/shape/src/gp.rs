@@ -558,7 +558,7 @@ fn factor_small_or_faer(s: &Mat<f64>, new: &[[f64; 3]], diag: f64) -> Result<Mat
         for k in 0..j {
             d -= l[(j, k)] * l[(j, k)];
         }
-        if !(d >= min_pivot_sq) {
+        if d.is_nan() || d < min_pivot_sq {
             return Err(ShapeError::IllConditioned {
                 point: new[j],
                 pivot: d.max(0.0).sqrt(),

@@ -45,7 +45,7 @@ impl ColourMap {
     /// 0 at `low` (or below), 1 at `high` (or above).
     #[must_use]
     pub fn position(&self, variance: f64) -> f64 {
-        if !(variance > self.low) {
+        if variance.is_nan() || variance <= self.low {
             return 0.0;
         }
         let t = (variance.ln() - self.low.ln()) / (self.high.ln() - self.low.ln());

@@ -55,7 +55,7 @@ fn reference_ms(
     grid: usize,
 ) -> anyhow::Result<serde_json::Value> {
     let scene = BenchScene::paper_o1();
-    let contacts = scene.contacts(n + 10, args.seed ^ (n as u64) << 8);
+    let contacts = scene.contacts(n + 10, args.seed ^ ((n as u64) << 8));
     let dir = std::env::temp_dir().join(format!("teleop-bench-gp-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let csv = dir.join(format!("contacts-{n}.csv"));
