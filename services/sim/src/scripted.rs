@@ -72,7 +72,9 @@ impl GraspPlan {
             UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
         let height = match object {
             ObjectConfig::O1 | ObjectConfig::O3 => 0.07,
-            ObjectConfig::O2 => 0.065,
+            // The thumb reaches deeper than the fingers: higher, so both hold the 5.5 cm side
+            // at the same distance from its middle.
+            ObjectConfig::O2 => 0.076,
         };
         GraspPlan {
             palm_rotation,

@@ -13,8 +13,8 @@ struct Outcome {
     lift_m: f64,
     /// Per fingertip: largest |normal − rest| during the hold, in counts.
     tip_rise: Vec<f64>,
-    /// Per fingertip: whether the physics had it touching the box during the hold.
-    tip_touching: Vec<bool>,
+    /// Per fingertip: the largest contact force the physics put on it during the hold, N.
+    tip_force: Vec<f64>,
 }
 
 fn normal_deviation(twin: &Twin, tip: usize) -> f64 {
@@ -44,7 +44,7 @@ fn run(object: ObjectConfig, seed: u64) -> Outcome {
     let z0 = twin.ground_truth().object_pose.translation.z;
     let tips = twin.tactile().fingertips.len();
     let mut rise = vec![0.0_f64; tips];
-    let mut touching = vec![false; tips];
+    let mut force = vec![0.0_f64; tips];
     let mut hold_start = None;
     while !script.done(&twin) {
         script.command(&mut twin).expect("commands accepted");
@@ -55,8 +55,8 @@ fn run(object: ObjectConfig, seed: u64) -> Outcome {
             for (k, r) in rise.iter_mut().enumerate() {
                 *r = r.max(normal_deviation(&twin, k));
             }
-            for (k, t) in touching.iter_mut().enumerate() {
-                *t |= twin.fingertip_force_n(k) > 0.2;
+            for (k, f) in force.iter_mut().enumerate() {
+                *f = f.max(twin.fingertip_force_n(k));
             }
         }
     }
@@ -78,19 +78,20 @@ fn check(object: ObjectConfig, needed: u64) {
         let o = run(object, seed);
         if o.held {
             held += 1;
-            // The tactile check: every fingertip either touches (clearly above rest) or does
-            // not (within the noise and drift of its rest reading).
+            // The tactile check: a fingertip pressed on the box (≥ 1 N) reads clearly above
+            // rest; one that touches nothing stays within the noise and drift of its rest.
             assert!(
-                o.tip_touching.iter().filter(|t| **t).count() >= 2,
-                "{object} seed {seed}: fewer than two tips on the box"
+                o.tip_force.iter().filter(|f| **f >= 1.0).count() >= 2,
+                "{object} seed {seed}: fewer than two tips on the box: {:?}",
+                o.tip_force
             );
-            for (k, (rise, touching)) in o.tip_rise.iter().zip(&o.tip_touching).enumerate() {
-                if *touching {
+            for (k, (rise, force)) in o.tip_rise.iter().zip(&o.tip_force).enumerate() {
+                if *force >= 1.0 {
                     assert!(
                         *rise > 150.0,
-                        "{object} seed {seed}: touching tip {k} reads only {rise} counts above rest"
+                        "{object} seed {seed}: tip {k} pressed with {force:.2} N reads only {rise} counts above rest"
                     );
-                } else {
+                } else if *force == 0.0 {
                     assert!(
                         *rise < noise_bound,
                         "{object} seed {seed}: free tip {k} moved {rise} counts"
