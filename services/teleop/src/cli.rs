@@ -127,6 +127,9 @@ pub enum BenchCommand {
     /// VR bridge: time from a mesh message on the bus to its frame leaving the bridge, and
     /// frame sizes, for 1k / 5k / 20k triangle meshes.
     Vr(BenchVrArgs),
+    /// The leader's device loop on the VirtuoseAPI library (1 kHz cycle times, missed
+    /// cycles) and the finger-force pipeline latency from a synthetic follower to the glove.
+    Leader(BenchLeaderArgs),
 }
 
 #[derive(Debug, Args)]
@@ -367,6 +370,23 @@ pub struct BenchRecorderArgs {
     /// Keep the recordings in this directory.
     #[arg(long)]
     pub keep: Option<PathBuf>,
+    /// Print the figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchLeaderArgs {
+    /// The VirtuoseAPI library (default: the fake of this repository, next to this
+    /// executable or built with cargo).
+    #[arg(long)]
+    pub library: Option<PathBuf>,
+    /// Duration of the device-loop run (s).
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Force steps measured per configuration of the pipeline benchmark.
+    #[arg(long, default_value_t = 40)]
+    pub steps: usize,
     /// Print the figures as one JSON line as well.
     #[arg(long)]
     pub json: bool,

@@ -28,6 +28,15 @@ pub struct SiteConfig {
     /// Leader: the VR bridge (page address, HTTPS, scene, controller input).
     #[serde(default)]
     pub vr: teleop_vr_bridge::VrBridgeConfig,
+    /// Leader: the haptic devices (`device = "sim"` or `"virtuose"` with `library = "…"`).
+    #[serde(default)]
+    pub devices: teleop_virtuose::DevicesConfig,
+    /// Leader: the operator mapping (clutch, scaling, frames, workspace box, calibration).
+    #[serde(default)]
+    pub operator: teleop_leader::OperatorConfig,
+    /// Leader: haptic rendering (finger forces, fixture, weight compensation, passivity, fade).
+    #[serde(default)]
+    pub haptics: teleop_leader::HapticsConfig,
     /// Follower: the GP shape estimator (prior, bounds, grid, R, σ², merge spacing, cap, rate).
     #[serde(default)]
     pub gp: teleop_follower::gp_estimator::GpEstimatorConfig,
@@ -39,7 +48,7 @@ pub struct SiteConfig {
 
 impl Default for SiteConfig {
     fn default() -> Self {
-        Self { bus: BusConfig::default(), services: Vec::new(), monitor: MonitorConfig::default(), vr: teleop_vr_bridge::VrBridgeConfig::default(), gp: teleop_follower::gp_estimator::GpEstimatorConfig::default(), recorder: teleop_recorder::RecorderConfig::default() }
+        Self { bus: BusConfig::default(), services: Vec::new(), monitor: MonitorConfig::default(), vr: teleop_vr_bridge::VrBridgeConfig::default(), devices: teleop_virtuose::DevicesConfig::default(), operator: teleop_leader::OperatorConfig::default(), haptics: teleop_leader::HapticsConfig::default(), gp: teleop_follower::gp_estimator::GpEstimatorConfig::default(), recorder: teleop_recorder::RecorderConfig::default() }
     }
 }
 

@@ -2,6 +2,7 @@
 
 mod bench_gp;
 mod bench_latency;
+mod bench_leader;
 mod bench_recorder;
 mod bench_vr;
 mod demo;
@@ -27,6 +28,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Gp(cmd) => gp::run(cmd),
         Command::Bench(bench) => match bench {
             BenchCommand::Latency(args) => bench_latency::run(args),
+            BenchCommand::Leader(args) => bench_leader::run(args),
             BenchCommand::Recorder(args) => bench_recorder::run(args),
             BenchCommand::Gp(args) => bench_gp::run(args),
             BenchCommand::Vr(args) => bench_vr::run(args),

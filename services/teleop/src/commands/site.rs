@@ -14,7 +14,7 @@ use crate::config::SiteConfig;
 /// Services of a site in the order they start.
 pub fn default_services(site: Site) -> Vec<&'static str> {
     match site {
-        Site::Leader => vec!["monitor", "vr"],
+        Site::Leader => vec!["monitor", "vr", "devices", "operator", "haptics"],
         Site::Follower => vec!["monitor", "echo", "gp"],
     }
 }
@@ -56,6 +56,7 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
     };
     let mut tasks = JoinSet::new();
     let mut monitor = None;
+    let mut leader = LeaderWiring::new(&names);
     let mut vr = None;
     for name in &names {
         match name.as_str() {
@@ -65,6 +66,9 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
                 spawn(&mut tasks, service, &bus, shutdown);
             }
             "echo" if site == Site::Follower => spawn(&mut tasks, EchoService, &bus, shutdown),
+            "devices" | "operator" | "haptics" if site == Site::Leader => {
+                leader.start(name, config, monitor.clone(), &mut tasks, &bus, shutdown)?;
+            }
             "gp" if site == Site::Follower => {
                 let service = teleop_follower::gp_estimator::GpEstimatorService::new(config.gp.clone())
                     .map_err(|e| anyhow::anyhow!("[follower.gp] configuration: {e}"))?;
@@ -91,6 +95,58 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
         }
     }
     Ok(RunningSite { site, bus, services: names, monitor, vr, tasks })
+}
+
+/// The leader's services: the operator mapping and the haptic rendering share their
+/// mapping when both run in this process; the devices are simulated unless the
+/// configuration says `device = "virtuose"`.
+struct LeaderWiring {
+    both: bool,
+    shared: Option<teleop_leader::LeaderShared>,
+}
+
+impl LeaderWiring {
+    fn new(names: &[String]) -> Self {
+        let has = |n: &str| names.iter().any(|x| x == n);
+        Self { both: has("operator") && has("haptics"), shared: None }
+    }
+
+    fn start(
+        &mut self,
+        name: &str,
+        config: &SiteConfig,
+        monitor: Option<MonitorHandle>,
+        tasks: &mut JoinSet<(String, Result<(), teleop_bus::service::ServiceError>)>,
+        bus: &Bus,
+        shutdown: &Shutdown,
+    ) -> anyhow::Result<()> {
+        let mapping = &config.operator.mapping;
+        if self.both && self.shared.is_none() {
+            let m = teleop_leader::mapping::OperatorMapping::new(mapping.clone()).map_err(|e| anyhow::anyhow!("[leader.operator.mapping]: {e}"))?;
+            self.shared = Some(teleop_leader::LeaderShared::new(m));
+        }
+        match name {
+            "devices" => spawn(tasks, teleop_virtuose::DevicesService::new(config.devices.clone()), bus, shutdown),
+            "operator" => {
+                let shared = match &self.shared {
+                    Some(s) => s.clone(),
+                    None => teleop_leader::LeaderShared::new(
+                        teleop_leader::mapping::OperatorMapping::new(mapping.clone()).map_err(|e| anyhow::anyhow!("[leader.operator.mapping]: {e}"))?,
+                    ),
+                };
+                spawn(tasks, teleop_leader::OperatorService::new(config.operator.clone(), shared, monitor), bus, shutdown);
+            }
+            _ => {
+                let service = match &self.shared {
+                    Some(s) => teleop_leader::HapticsService::new(config.haptics.clone(), s.clone(), monitor),
+                    None => teleop_leader::HapticsService::standalone(config.haptics.clone(), mapping.clone(), monitor)
+                        .map_err(|e| anyhow::anyhow!("[leader.operator.mapping]: {e}"))?,
+                };
+                spawn(tasks, service, bus, shutdown);
+            }
+        }
+        Ok(())
+    }
 }
 
 impl RunningSite {
