@@ -21,6 +21,8 @@ pub enum Command {
     Run(RunArgs),
     /// Print a live table of links and streams, from the sites' monitors.
     Latency(LatencyArgs),
+    /// Run the digital twin of the follower site alone (or benchmark it with --bench).
+    Sim(SimArgs),
     /// GP shape tools (offline reconstruction from a contacts file).
     #[command(subcommand)]
     Gp(GpCommand),
@@ -390,4 +392,53 @@ pub struct BenchLeaderArgs {
     /// Print the figures as one JSON line as well.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Taxel layout of the twin's fingertips.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TaxelLayoutArg {
+    /// Four 3-axis taxels per fingertip, like the paper's MLX90393 sensors.
+    Paper,
+    /// A 4 x 4 uSkin-like patch per fingertip.
+    Uskin,
+}
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Object configuration: O1, O2 or O3.
+    #[arg(long, default_value = "O1")]
+    pub scene: String,
+    /// Seed of the scene (start jitter) and of the sensors' noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Step as fast as possible through a scripted grasp and print step time and real-time factor.
+    #[arg(long)]
+    pub bench: bool,
+    /// Benchmark blocks and physics steps per block.
+    #[arg(long, default_value_t = 7)]
+    pub blocks: usize,
+    #[arg(long, default_value_t = 3000)]
+    pub steps: usize,
+    /// Print the benchmark figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
+    /// The UR controller's cycle: 125 (CB3) or 500 (e-series).
+    #[arg(long, default_value_t = 125.0)]
+    pub cycle_hz: f64,
+    #[arg(long, value_enum, default_value_t = TaxelLayoutArg::Paper)]
+    pub layout: TaxelLayoutArg,
+    /// Run the scripted grasp over and over (a demonstration without any client).
+    #[arg(long)]
+    pub demo_grasp: bool,
+    /// Rate of the ground-truth stream.
+    #[arg(long, default_value_t = 50.0)]
+    pub ground_truth_hz: f64,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Seconds between status lines.
+    #[arg(long, default_value_t = 2.0)]
+    pub status_period: f64,
+    #[command(flatten)]
+    pub session: SessionArgs,
 }

@@ -8,6 +8,7 @@ mod bench_vr;
 mod demo;
 mod gp;
 mod latency;
+mod sim;
 mod record;
 mod replay;
 mod report;
@@ -22,6 +23,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Up(args) => up::run_up(args),
         Command::Run(args) => up::run_one(args),
         Command::Latency(args) => latency::run(args),
+        Command::Sim(args) => sim::run(args),
         Command::Record(args) => record::run(args),
         Command::Replay(args) => replay::run(args),
         Command::Report(args) => report::run(args),
