@@ -429,6 +429,8 @@ impl GpSurface {
             let c = r / lkk;
             let s = x[k] / lkk;
             self.chol[(kk, kk)] = r;
+            // j indexes both the factor (row i + 1 + j) and the update vector.
+            #[allow(clippy::needless_range_loop)]
             for j in k + 1..m {
                 let jj = i + 1 + j;
                 let v = (self.chol[(jj, kk)] + s * x[j]) / c;

@@ -99,9 +99,9 @@ fn triangulate_case(case: usize) -> Vec<[u8; 3]> {
                     segments.push((face_edge(crossings[0]), face_edge(crossings[1]), c));
                 }
                 4 => {
-                    for q in 0..4 {
-                        if inside(cycle[q]) {
-                            segments.push((face_edge((q + 3) % 4), face_edge(q), cycle[q]));
+                    for (q, &c) in cycle.iter().enumerate() {
+                        if inside(c) {
+                            segments.push((face_edge((q + 3) % 4), face_edge(q), c));
                         }
                     }
                 }

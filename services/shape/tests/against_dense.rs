@@ -258,7 +258,8 @@ fn mesh_pair(
 fn narrow_band_mesh_equals_dense_mesh() {
     let object = BoxObject::paper_o1([0.0, 0.0], 0.0);
     let prior = SpherePrior::new([0.0, 0.0, 0.0], 0.12).expect("prior");
-    let cases: Vec<(usize, [f64; 3], [f64; 3], [usize; 3], u64)> = vec![
+    type Case = (usize, [f64; 3], [f64; 3], [usize; 3], u64);
+    let cases: Vec<Case> = vec![
         (0, [-0.15, -0.15, 0.0], [0.15, 0.15, 0.2], [33, 33, 33], 1),
         (
             1,
