@@ -120,3 +120,103 @@ pub fn wrist_turn(
         })
         .collect()
 }
+
+/// A seeded, teleoperation-like stream of `samples` targets at `rate_hz`: straight moves and
+/// arcs between random points of a box around `start` (±15 cm forward, ±20 cm sideways,
+/// ±10 cm up and down), at speeds of 0.05–0.4 m/s, while the hand turns to random
+/// orientations within 0.5 rad of the start's. Continuous in position and orientation (the
+/// speed changes at the corners, as an operator's hand does).
+#[must_use]
+pub fn seeded_teleop(start: &Isometry3<f64>, samples: usize, rate_hz: f64, seed: u64) -> Samples {
+    let mut rng = crate::rng::SplitMix64::new(seed);
+    let centre = start.translation.vector;
+    let half = Vector3::new(0.15, 0.2, 0.1);
+    let mut out = Vec::with_capacity(samples);
+    let mut p = centre;
+    let mut r = start.rotation;
+    while out.len() < samples {
+        let goal = centre
+            + Vector3::new(
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+            )
+            .component_mul(&half);
+        let tilt = Vector3::new(
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+        );
+        let tilt = if tilt.norm() > 1.0 {
+            tilt.normalize()
+        } else {
+            tilt
+        } * 0.5;
+        let goal_r = UnitQuaternion::from_scaled_axis(tilt) * start.rotation;
+        let speed = rng.range(0.05, 0.4);
+        // Half of the moves bow out sideways into an arc.
+        let bow = if rng.unit() < 0.5 {
+            rng.range(-0.5, 0.5)
+        } else {
+            0.0
+        };
+        let chord = goal - p;
+        let side = chord
+            .cross(&Vector3::z())
+            .try_normalize(1e-9)
+            .unwrap_or_else(Vector3::x)
+            * (bow * chord.norm());
+        let length = chord.norm() * (1.0 + 2.7 * bow * bow); // arc length of the bowed path, approximately
+        let n = steps(length.max(1e-3), speed, rate_hz);
+        for i in 1..=n {
+            let s = i as f64 / n as f64;
+            let pos = p + chord * s + side * (4.0 * s * (1.0 - s));
+            out.push(Isometry3::from_parts(
+                Translation3::from(pos),
+                r.slerp(&goal_r, s),
+            ));
+            if out.len() == samples {
+                break;
+            }
+        }
+        p = goal;
+        r = goal_r;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paths_move_at_the_requested_speed() {
+        let start = Isometry3::translation(0.5, 0.1, 0.4);
+        for (samples, speed) in [
+            (circle(&start, 0.05, 0.1, 500.0, 1.0), 0.1),
+            (
+                line_there_and_back(&start, Vector3::new(0.3, 0.0, 0.0), 0.25, 500.0),
+                0.25,
+            ),
+            (arc(&start, Vector3::zeros(), 1.0, 0.3, 500.0, 1.0), 0.3),
+        ] {
+            for w in samples.windows(2) {
+                let step = (w[1].translation.vector - w[0].translation.vector).norm();
+                assert!(step <= speed / 500.0 * 1.01, "step {step} m at {speed} m/s");
+            }
+        }
+        let teleop = seeded_teleop(&start, 5000, 500.0, 3);
+        assert_eq!(teleop.len(), 5000);
+        assert_eq!(
+            teleop,
+            seeded_teleop(&start, 5000, 500.0, 3),
+            "seeded: reproducible"
+        );
+        for w in teleop.windows(2) {
+            let step = (w[1].translation.vector - w[0].translation.vector).norm();
+            // Bowed moves go up to ~1.8× faster at mid-arc than their nominal speed.
+            assert!(step <= 0.4 * 1.8 / 500.0, "teleop step {step} m");
+            assert!(w[1].rotation.angle_to(&w[0].rotation) < 0.01);
+        }
+    }
+}
