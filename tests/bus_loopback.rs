@@ -73,7 +73,8 @@ async fn typed_messages_flow_both_ways_on_every_qos_profile() {
     // Leader → follower: control (arm command) and bulk (trial command).
     let arm_pub = leader.publisher(&keys::ARM_COMMAND, "operator").await.expect("publisher");
     // Room for the whole burst below: control queues are short by default (newest wins).
-    let arm_sub = follower.subscriber(&keys::ARM_COMMAND, SubscribeOptions::default().queue(64)).await.expect("subscriber");
+    let arm_sub =
+        follower.subscriber(&keys::ARM_COMMAND, SubscribeOptions::default().queue(64)).await.expect("subscriber");
     let trial_pub = leader.publisher(&keys::TRIAL_COMMAND, "experiment").await.expect("publisher");
     let trial_sub = follower.subscriber(&keys::TRIAL_COMMAND, SubscribeOptions::default()).await.expect("subscriber");
     // Follower → leader: state (arm state), control (finger forces), bulk (contacts).
@@ -108,7 +109,8 @@ async fn typed_messages_flow_both_ways_on_every_qos_profile() {
     }
 
     // Bulk, leader → follower.
-    let mut cmd = v1::TrialCommand { kind: v1::TrialCommandKind::Reset as i32, trial_id: "t-1".into(), ..Default::default() };
+    let mut cmd =
+        v1::TrialCommand { kind: v1::TrialCommandKind::Reset as i32, trial_id: "t-1".into(), ..Default::default() };
     trial_pub.put(&mut cmd).await.expect("put");
     let got = recv(&trial_sub).await;
     assert_eq!(got.trial_id, "t-1");
@@ -154,9 +156,11 @@ async fn typed_messages_flow_both_ways_on_every_qos_profile() {
 async fn gaps_are_counted_when_sequence_numbers_are_dropped() {
     let (leader, follower) = two_sites().await;
     let trial_pub = leader.publisher(&keys::TRIAL_COMMAND, "experiment").await.expect("publisher");
-    let trial_sub = follower.subscriber(&keys::TRIAL_COMMAND, SubscribeOptions::default().queue(1024)).await.expect("subscriber");
+    let trial_sub =
+        follower.subscriber(&keys::TRIAL_COMMAND, SubscribeOptions::default().queue(1024)).await.expect("subscriber");
     let arm_pub = leader.publisher(&keys::ARM_COMMAND, "operator").await.expect("publisher");
-    let arm_sub = follower.subscriber(&keys::ARM_COMMAND, SubscribeOptions::default().queue(1024)).await.expect("subscriber");
+    let arm_sub =
+        follower.subscriber(&keys::ARM_COMMAND, SubscribeOptions::default().queue(1024)).await.expect("subscriber");
     until_connected(&trial_pub, &trial_sub, v1::TrialCommand::default).await;
     until_connected(&arm_pub, &arm_sub, || arm_command(0.0)).await;
     let base_trial = trial_sub.stats().snapshot();
@@ -185,7 +189,8 @@ async fn gaps_are_counted_when_sequence_numbers_are_dropped() {
     assert_eq!(trial.gaps - base_trial.gaps, dropped, "bulk: every dropped sequence number is a gap");
     assert_eq!(trial.reordered, 0);
     // Control drops under congestion by design; on an idle loopback nothing else is lost.
-    let arm = until_stats(&arm_sub, |s| s.received + s.gaps >= base_arm.received + base_arm.gaps + sent + dropped).await;
+    let arm =
+        until_stats(&arm_sub, |s| s.received + s.gaps >= base_arm.received + base_arm.gaps + sent + dropped).await;
     assert!(arm.gaps - base_arm.gaps >= dropped, "control: at least the dropped ones are gaps: {arm:?}");
 
     leader.close().await.expect("close");
@@ -246,10 +251,8 @@ async fn latency_monitor_reports_a_plausible_rtt() {
     let follower_monitor = LatencyMonitor::new(Site::Follower, config);
     let leader_view = leader_monitor.handle();
     let follower_view = follower_monitor.handle();
-    let stats_sub = leader
-        .subscriber(&keys::monitor_stats(Site::Follower), SubscribeOptions::default())
-        .await
-        .expect("subscriber");
+    let stats_sub =
+        leader.subscriber(&keys::monitor_stats(Site::Follower), SubscribeOptions::default()).await.expect("subscriber");
     let tasks = [
         tokio::spawn(leader_monitor.run(leader.clone(), shutdown.clone())),
         tokio::spawn(follower_monitor.run(follower.clone(), shutdown.clone())),

@@ -34,10 +34,7 @@ fn main() {
         .expect("write descriptor set");
     fs::write(out_dir.join("stamped_impls.rs"), stamped_impls(&descriptor_set)).expect("write impls");
 
-    prost_build::Config::new()
-        .out_dir(&out_dir)
-        .compile_fds(descriptor_set)
-        .expect("generate prost types");
+    prost_build::Config::new().out_dir(&out_dir).compile_fds(descriptor_set).expect("generate prost types");
 }
 
 /// One `impl Stamped` per top-level message of package teleop.v1 whose field number 1 is
@@ -50,10 +47,8 @@ fn stamped_impls(set: &prost_types::FileDescriptorSet) -> String {
             continue;
         }
         for message in &file.message_type {
-            let has_header = message
-                .field
-                .iter()
-                .any(|f| f.number() == 1 && f.name() == "header" && f.type_name() == HEADER_TYPE);
+            let has_header =
+                message.field.iter().any(|f| f.number() == 1 && f.name() == "header" && f.type_name() == HEADER_TYPE);
             if !has_header {
                 continue;
             }

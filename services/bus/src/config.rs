@@ -64,9 +64,11 @@ impl BusConfig {
             None => zenoh::Config::default(),
         };
         let mut set = |key: &str, value: String| {
-            config
-                .insert_json5(key, &value)
-                .map_err(|e| BusError::ConfigValue { key: key.into(), value: value.clone(), reason: e.to_string() })
+            config.insert_json5(key, &value).map_err(|e| BusError::ConfigValue {
+                key: key.into(),
+                value: value.clone(),
+                reason: e.to_string(),
+            })
         };
         if let Some(mode) = &self.mode {
             set("mode", json_string(mode))?;
@@ -122,7 +124,8 @@ mod tests {
     async fn unreachable_endpoint_fails_when_a_timeout_is_set() {
         let port = free_loopback_port().expect("port");
         let cfg = BusConfig { connect_timeout_ms: Some(300), ..BusConfig::loopback_connector(port) };
-        let opened = tokio::time::timeout(std::time::Duration::from_secs(30), zenoh::open(cfg.to_zenoh().expect("valid"))).await;
+        let opened =
+            tokio::time::timeout(std::time::Duration::from_secs(30), zenoh::open(cfg.to_zenoh().expect("valid"))).await;
         assert!(matches!(opened, Ok(Err(_))), "open must fail, not hang or succeed");
     }
 

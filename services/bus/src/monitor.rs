@@ -285,40 +285,48 @@ impl LatencyMonitor {
         let local_name = local.as_str().to_owned();
         let responder = Arc::clone(&pong_pub);
         let _pings = bus
-            .subscribe_callback(&keys::monitor_ping(local), SubscribeOptions::default().any_site(), move |ping: v1::Ping| {
-                let t2 = now_ns();
-                if ping.from_site == local_name {
-                    return;
-                }
-                let mut pong = v1::Pong {
-                    header: None,
-                    ping_id: ping.ping_id,
-                    requester_site: ping.from_site,
-                    responder_site: local_name.clone(),
-                    t1_ns: ping.t1_ns,
-                    t2_ns: t2,
-                    t3_ns: now_ns(),
-                };
-                if let Err(e) = responder.put_blocking(&mut pong) {
-                    warn!("pong not sent: {e}");
-                }
-            })
+            .subscribe_callback(
+                &keys::monitor_ping(local),
+                SubscribeOptions::default().any_site(),
+                move |ping: v1::Ping| {
+                    let t2 = now_ns();
+                    if ping.from_site == local_name {
+                        return;
+                    }
+                    let mut pong = v1::Pong {
+                        header: None,
+                        ping_id: ping.ping_id,
+                        requester_site: ping.from_site,
+                        responder_site: local_name.clone(),
+                        t1_ns: ping.t1_ns,
+                        t2_ns: t2,
+                        t3_ns: now_ns(),
+                    };
+                    if let Err(e) = responder.put_blocking(&mut pong) {
+                        warn!("pong not sent: {e}");
+                    }
+                },
+            )
             .await?;
 
         let pong_state = handle.clone();
         let clock = bus.clock().clone();
         let local_name = local.as_str().to_owned();
         let _pongs = bus
-            .subscribe_callback(&keys::monitor_pong(local), SubscribeOptions::default().any_site(), move |pong: v1::Pong| {
-                let t4 = now_ns();
-                if pong.requester_site != local_name {
-                    return;
-                }
-                let estimate = pong_state.lock().on_pong(&pong, t4);
-                if let Some((remote, offset_ns)) = estimate {
-                    clock.set(remote, offset_ns);
-                }
-            })
+            .subscribe_callback(
+                &keys::monitor_pong(local),
+                SubscribeOptions::default().any_site(),
+                move |pong: v1::Pong| {
+                    let t4 = now_ns();
+                    if pong.requester_site != local_name {
+                        return;
+                    }
+                    let estimate = pong_state.lock().on_pong(&pong, t4);
+                    if let Some((remote, offset_ns)) = estimate {
+                        clock.set(remote, offset_ns);
+                    }
+                },
+            )
             .await?;
 
         info!(site = %local, "latency monitor running");

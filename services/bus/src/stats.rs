@@ -31,7 +31,12 @@ pub fn summarize_ms(samples_ns: &mut [i64]) -> v1::LatencySummary {
         let rank = ((q * n as f64).ceil() as usize).clamp(1, n);
         samples_ns[rank - 1] as f64 / 1e6
     };
-    v1::LatencySummary { p50_ms: pick(0.50), p99_ms: pick(0.99), max_ms: samples_ns[n - 1] as f64 / 1e6, samples: n as u64 }
+    v1::LatencySummary {
+        p50_ms: pick(0.50),
+        p99_ms: pick(0.99),
+        max_ms: samples_ns[n - 1] as f64 / 1e6,
+        samples: n as u64,
+    }
 }
 
 /// Counters that the receive path bumps; all monotonic.

@@ -105,7 +105,10 @@ impl<M: Stamped> Receiver<M> {
         };
         if header.seq == 0 || header.stamp_ns <= 0 || header.source_id.is_empty() {
             counters.header_errors.fetch_add(1, Relaxed);
-            self.reject("unstamped", format_args!("seq {} stamp {} source '{}'", header.seq, header.stamp_ns, header.source_id));
+            self.reject(
+                "unstamped",
+                format_args!("seq {} stamp {} source '{}'", header.seq, header.stamp_ns, header.source_id),
+            );
             return false;
         }
         let correction = self.clock.correction(site_of(&header.source_id), self.local_site);

@@ -43,10 +43,7 @@ pub fn quat(q: &UnitQuaternion<f64>) -> v1::Quaternion {
 
 #[must_use]
 pub fn pose(iso: &Isometry3<f64>) -> v1::Pose {
-    v1::Pose {
-        position_m: Some(vec3(&iso.translation.vector)),
-        orientation: Some(quat(&iso.rotation)),
-    }
+    v1::Pose { position_m: Some(vec3(&iso.translation.vector)), orientation: Some(quat(&iso.rotation)) }
 }
 
 /// A wire vector as nalgebra, rejecting NaN and infinities.

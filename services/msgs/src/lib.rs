@@ -16,8 +16,7 @@ pub mod v1 {
 }
 
 /// Serialized `google.protobuf.FileDescriptorSet` of every file in `proto/teleop/v1`.
-pub const FILE_DESCRIPTOR_SET: &[u8] =
-    include_bytes!(concat!(env!("OUT_DIR"), "/teleop_v1_descriptor_set.bin"));
+pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/teleop_v1_descriptor_set.bin"));
 
 /// A message whose field 1 is the common [`v1::Header`]. Implemented (by the build script) for
 /// exactly the messages of the contract that have one.
@@ -31,8 +30,7 @@ pub trait Stamped: prost::Message + Default + Clone + Send + Sync + 'static {
 include!(concat!(env!("OUT_DIR"), "/stamped_impls.rs"));
 
 /// Finger order of every per-finger array of the contract (index, middle, ring, thumb).
-pub const FINGERS: [v1::Finger; 4] =
-    [v1::Finger::Index, v1::Finger::Middle, v1::Finger::Ring, v1::Finger::Thumb];
+pub const FINGERS: [v1::Finger; 4] = [v1::Finger::Index, v1::Finger::Middle, v1::Finger::Ring, v1::Finger::Thumb];
 
 impl v1::Finger {
     /// Position in per-finger arrays (index 0 … thumb 3); `None` for `Unspecified`.
