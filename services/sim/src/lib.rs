@@ -12,6 +12,7 @@
 //! the seed and the commands), let a bad command reach the physics (it is refused with a typed
 //! error and counted), or publish the ground truth anywhere but the follower site.
 
+pub mod allegro_can;
 pub mod arm_controller;
 pub mod bench;
 pub mod chain;
@@ -25,6 +26,7 @@ pub mod scripted;
 pub mod tactile;
 pub mod ur_controller;
 pub mod world;
+pub mod xela;
 
 pub use arm_controller::{ARM_DOF, ArmControllerConfig, StopReason};
 pub use error::SimError;

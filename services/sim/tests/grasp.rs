@@ -67,7 +67,7 @@ fn run(object: ObjectConfig, seed: u64) -> Outcome {
         held: lift > 0.08 && slip < 0.01 && twin.arm_state().protective_stop.is_none(),
         lift_m: lift,
         tip_rise: rise,
-        tip_touching: touching,
+        tip_force: force,
     }
 }
 

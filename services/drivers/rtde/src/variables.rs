@@ -113,26 +113,34 @@ impl Register {
     /// Parses `input_int_register_N`, `output_double_register_N`, `input_bit_register_N`, …
     #[must_use]
     pub fn parse(name: &str) -> Option<Self> {
-        let (ctor, rest, bits): (fn(usize) -> Register, &str, bool) = if let Some(r) = name.strip_prefix("input_int_register_") {
-            (Register::InputInt, r, false)
-        } else if let Some(r) = name.strip_prefix("input_double_register_") {
-            (Register::InputDouble, r, false)
-        } else if let Some(r) = name.strip_prefix("input_bit_register_") {
-            (Register::InputBit, r, true)
-        } else if let Some(r) = name.strip_prefix("output_int_register_") {
-            (Register::OutputInt, r, false)
-        } else if let Some(r) = name.strip_prefix("output_double_register_") {
-            (Register::OutputDouble, r, false)
-        } else if let Some(r) = name.strip_prefix("output_bit_register_") {
-            (Register::OutputBit, r, true)
-        } else {
-            return None;
-        };
-        if rest.is_empty() || !rest.bytes().all(|b| b.is_ascii_digit()) || (rest.len() > 1 && rest.starts_with('0')) {
+        let (ctor, rest, bits): (fn(usize) -> Register, &str, bool) =
+            if let Some(r) = name.strip_prefix("input_int_register_") {
+                (Register::InputInt, r, false)
+            } else if let Some(r) = name.strip_prefix("input_double_register_") {
+                (Register::InputDouble, r, false)
+            } else if let Some(r) = name.strip_prefix("input_bit_register_") {
+                (Register::InputBit, r, true)
+            } else if let Some(r) = name.strip_prefix("output_int_register_") {
+                (Register::OutputInt, r, false)
+            } else if let Some(r) = name.strip_prefix("output_double_register_") {
+                (Register::OutputDouble, r, false)
+            } else if let Some(r) = name.strip_prefix("output_bit_register_") {
+                (Register::OutputBit, r, true)
+            } else {
+                return None;
+            };
+        if rest.is_empty()
+            || !rest.bytes().all(|b| b.is_ascii_digit())
+            || (rest.len() > 1 && rest.starts_with('0'))
+        {
             return None;
         }
         let n: usize = rest.parse().ok()?;
-        let ok = if bits { (64..128).contains(&n) } else { n < REGISTER_COUNT };
+        let ok = if bits {
+            (64..128).contains(&n)
+        } else {
+            n < REGISTER_COUNT
+        };
         ok.then(|| ctor(n))
     }
 
@@ -147,7 +155,10 @@ impl Register {
 
     #[must_use]
     pub fn is_input(self) -> bool {
-        matches!(self, Self::InputInt(_) | Self::InputDouble(_) | Self::InputBit(_))
+        matches!(
+            self,
+            Self::InputInt(_) | Self::InputDouble(_) | Self::InputBit(_)
+        )
     }
 }
 
@@ -196,7 +207,10 @@ mod tests {
         assert_eq!(output_type("actual_q"), Some(DataType::Vector6d));
         assert_eq!(output_type("runtime_state"), Some(DataType::Uint32));
         assert_eq!(output_type("output_int_register_47"), Some(DataType::Int32));
-        assert_eq!(output_type("input_double_register_3"), Some(DataType::Double));
+        assert_eq!(
+            output_type("input_double_register_3"),
+            Some(DataType::Double)
+        );
         assert_eq!(output_type("output_int_register_48"), None);
         assert_eq!(output_type("output_int_register_07"), None);
         assert_eq!(output_type("actual_qq"), None);
@@ -204,7 +218,10 @@ mod tests {
         assert_eq!(input_type("input_bit_register_64"), Some(DataType::Bool));
         assert_eq!(input_type("input_bit_register_63"), None);
         assert_eq!(input_type("output_int_register_0"), None);
-        assert_eq!(input_type("external_force_torque"), Some(DataType::Vector6d));
+        assert_eq!(
+            input_type("external_force_torque"),
+            Some(DataType::Vector6d)
+        );
         assert_eq!(input_type("actual_q"), None);
     }
 }

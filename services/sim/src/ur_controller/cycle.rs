@@ -132,7 +132,13 @@ impl OutputVar {
             Self::RobotStatusBits => Value::Uint32(s.robot_status_bits),
             Self::SafetyStatusBits => Value::Uint32(s.safety_status_bits),
             // 253 is a joint's RUNNING mode, 236 its power-off mode.
-            Self::JointMode => Value::Vector6Int32([if s.robot_mode == robot_mode::RUNNING { 253 } else { 236 }; 6]),
+            Self::JointMode => Value::Vector6Int32(
+                [if s.robot_mode == robot_mode::RUNNING {
+                    253
+                } else {
+                    236
+                }; 6],
+            ),
             Self::ExecutionTime => Value::Double(s.execution_time_ms),
             Self::Register(r) => s.registers.read(r),
             Self::InputBitsLow => low(s.registers.input_bits_low),
@@ -150,7 +156,14 @@ fn ur_pose(tcp_in_base_link: &Isometry3<f64>) -> [f64; 6] {
     let turn = Isometry3::rotation(Vector3::z() * std::f64::consts::PI);
     let p = turn.inverse() * tcp_in_base_link;
     let r = p.rotation.scaled_axis();
-    [p.translation.x, p.translation.y, p.translation.z, r.x, r.y, r.z]
+    [
+        p.translation.x,
+        p.translation.y,
+        p.translation.z,
+        r.x,
+        r.y,
+        r.z,
+    ]
 }
 
 fn tcp_speed(prev: &Isometry3<f64>, now: &Isometry3<f64>, dt: f64) -> [f64; 6] {
@@ -166,7 +179,9 @@ pub(crate) fn run(shared: &Arc<Shared>) {
     let dt = 1.0 / shared.config.series.cycle_hz();
     let mut execution_ms = 0.0;
     while !shared.stop.load(Ordering::SeqCst) {
-        let Some(cycle) = twin.wait_cycle(last, Duration::from_millis(100)) else { continue };
+        let Some(cycle) = twin.wait_cycle(last, Duration::from_millis(100)) else {
+            continue;
+        };
         last = cycle;
         let t0 = Instant::now();
         let snap = twin.with(|t| {
@@ -202,7 +217,11 @@ pub(crate) fn run(shared: &Arc<Shared>) {
 
 fn snapshot(t: &Twin, st: &mut ControllerState, dt: f64, execution_time_ms: f64) -> Snapshot {
     let arm = t.arm_state();
-    let prev = st.previous.unwrap_or(Previous { qd: arm.qd_rad_s, target_qd: arm.target_qd_rad_s, tcp: arm.tcp_pose });
+    let prev = st.previous.unwrap_or(Previous {
+        qd: arm.qd_rad_s,
+        target_qd: arm.target_qd_rad_s,
+        tcp: arm.tcp_pose,
+    });
     let diff = |a: &[f64; ARM_DOF], b: &[f64; ARM_DOF]| std::array::from_fn(|i| (a[i] - b[i]) / dt);
     let playing = st.program.is_some() && !st.paused;
     let runtime = if playing {
@@ -237,7 +256,11 @@ fn snapshot(t: &Twin, st: &mut ControllerState, dt: f64, execution_time_ms: f64)
         execution_time_ms,
         registers: st.registers.clone(),
     };
-    st.previous = Some(Previous { qd: arm.qd_rad_s, target_qd: arm.target_qd_rad_s, tcp: arm.tcp_pose });
+    st.previous = Some(Previous {
+        qd: arm.qd_rad_s,
+        target_qd: arm.target_qd_rad_s,
+        tcp: arm.tcp_pose,
+    });
     s
 }
 
@@ -245,7 +268,8 @@ fn snapshot(t: &Twin, st: &mut ControllerState, dt: f64, execution_time_ms: f64)
 fn end_program(shared: &Shared, st: &mut ControllerState, setpoint: &Setpoint, why: &str) {
     if let Some(p) = st.program.take() {
         if !safety_mode::is_stopped(st.safety_mode) {
-            st.stopping = Some(p.final_stop(setpoint, shared.config.program_stop_deceleration_rad_s2));
+            st.stopping =
+                Some(p.final_stop(setpoint, shared.config.program_stop_deceleration_rad_s2));
         }
         st.log(format!("program {} stopped: {why}", p.name));
         st.last_program_name = p.name;
@@ -257,14 +281,20 @@ fn control_step(shared: &Shared, t: &mut Twin, st: &mut ControllerState, dt: f64
     let now = t.time_s();
     st.time_s = now;
     let arm = t.arm_state();
-    let setpoint = Setpoint { q_rad: arm.target_q_rad, qd_rad_s: arm.target_qd_rad_s };
+    let setpoint = Setpoint {
+        q_rad: arm.target_q_rad,
+        qd_rad_s: arm.target_qd_rad_s,
+    };
 
     match arm.protective_stop {
         Some(reason) if st.safety_mode != safety_mode::PROTECTIVE_STOP => {
             st.safety_mode = safety_mode::PROTECTIVE_STOP;
             st.protective_stop_since_s = Some(now);
             st.stopping = None;
-            st.log(format!("protective stop ({reason:?}, {:.0} N)", arm.stop_force_n));
+            st.log(format!(
+                "protective stop ({reason:?}, {:.0} N)",
+                arm.stop_force_n
+            ));
             end_program(shared, st, &setpoint, "protective stop");
         }
         None if st.safety_mode == safety_mode::PROTECTIVE_STOP => {
@@ -298,7 +328,10 @@ fn control_step(shared: &Shared, t: &mut Twin, st: &mut ControllerState, dt: f64
                 ProgramEnd::StopScript => "stop script received".to_owned(),
                 ProgramEnd::Watchdog { period_s } => {
                     bump(&shared.stats.watchdog_expiries);
-                    format!("RTDE input watchdog: no update of the command register for {:.0} ms", period_s * 1e3)
+                    format!(
+                        "RTDE input watchdog: no update of the command register for {:.0} ms",
+                        period_s * 1e3
+                    )
                 }
                 ProgramEnd::Error(e) => e,
             });
@@ -319,7 +352,11 @@ fn control_step(shared: &Shared, t: &mut Twin, st: &mut ControllerState, dt: f64
 fn start_program(shared: &Shared, st: &mut ControllerState, setpoint: &Setpoint, text: &str) {
     if st.robot_mode != robot_mode::RUNNING || safety_mode::is_stopped(st.safety_mode) {
         bump(&shared.stats.programs_refused);
-        st.log(format!("program not started: robot mode {}, safety mode {}", robot_mode::name(st.robot_mode), safety_mode::name(st.safety_mode)));
+        st.log(format!(
+            "program not started: robot mode {}, safety mode {}",
+            robot_mode::name(st.robot_mode),
+            safety_mode::name(st.safety_mode)
+        ));
         return;
     }
     match ControlProgram::recognise(text) {
@@ -329,7 +366,10 @@ fn start_program(shared: &Shared, st: &mut ControllerState, setpoint: &Setpoint,
             }
             st.stopping = None;
             p.begin(&mut st.registers);
-            st.log(format!("program {} started (register offsets {} / {})", p.name, p.offset_int, p.offset_float));
+            st.log(format!(
+                "program {} started (register offsets {} / {})",
+                p.name, p.offset_int, p.offset_float
+            ));
             st.program = Some(p);
             bump(&shared.stats.programs_started);
         }
@@ -348,7 +388,9 @@ mod tests {
     fn tcp_pose_is_reported_in_the_controllers_base_frame() {
         let tcp = Isometry3::translation(0.4, 0.1, 0.3);
         let p = ur_pose(&tcp);
-        assert!((p[0] + 0.4).abs() < 1e-12 && (p[1] + 0.1).abs() < 1e-12 && (p[2] - 0.3).abs() < 1e-12);
+        assert!(
+            (p[0] + 0.4).abs() < 1e-12 && (p[1] + 0.1).abs() < 1e-12 && (p[2] - 0.3).abs() < 1e-12
+        );
         // The turn by π about z is the rotation vector (0, 0, ±π).
         assert!((p[5].abs() - std::f64::consts::PI).abs() < 1e-9, "{p:?}");
         assert_eq!(DataType::Vector6d.size(), 48);

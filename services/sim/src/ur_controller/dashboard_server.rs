@@ -21,7 +21,10 @@ pub(crate) fn accept(shared: &Arc<Shared>, listener: &TcpListener) {
         }
         let Ok(stream) = stream else { continue };
         let s = shared.clone();
-        if let Err(e) = std::thread::Builder::new().name("ur-dashboard-conn".into()).spawn(move || serve(&s, stream)) {
+        if let Err(e) = std::thread::Builder::new()
+            .name("ur-dashboard-conn".into())
+            .spawn(move || serve(&s, stream))
+        {
             tracing::warn!("dashboard: cannot serve a client: {e}");
         }
     }
@@ -30,7 +33,9 @@ pub(crate) fn accept(shared: &Arc<Shared>, listener: &TcpListener) {
 fn serve(shared: &Shared, stream: TcpStream) {
     let _ = stream.set_read_timeout(Some(Duration::from_millis(200)));
     let _ = stream.set_nodelay(true);
-    let Ok(mut writer) = stream.try_clone() else { return };
+    let Ok(mut writer) = stream.try_clone() else {
+        return;
+    };
     if writeln!(writer, "{}", dashboard::WELCOME).is_err() {
         return;
     }
@@ -51,7 +56,11 @@ fn serve(shared: &Shared, stream: TcpStream) {
                 }
             }
             Ok(_) => {}
-            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+                ) => {}
             Err(_) => break,
         }
         if line.len() > MAX_LINE {
@@ -67,7 +76,10 @@ fn respond(shared: &Shared, cmd: &Command) -> String {
         Command::PolyscopeVersion => dashboard::polyscope_reply(cfg.series.version()),
         Command::RobotMode => dashboard::robotmode_reply(shared.state().robot_mode),
         Command::SafetyMode => dashboard::safetymode_reply(shared.state().safety_mode),
-        Command::SafetyStatus => format!("Safetystatus: {}", safety_mode::name(shared.state().safety_mode)),
+        Command::SafetyStatus => format!(
+            "Safetystatus: {}",
+            safety_mode::name(shared.state().safety_mode)
+        ),
         Command::PowerOn => {
             let mut st = shared.state();
             if st.robot_mode <= robot_mode::POWER_OFF {
@@ -112,7 +124,14 @@ fn respond(shared: &Shared, cmd: &Command) -> String {
             match (&st.program, st.paused) {
                 (Some(p), false) => format!("PLAYING {}", p.name),
                 (Some(p), true) => format!("PAUSED {}", p.name),
-                (None, _) => format!("STOPPED {}", if st.last_program_name.is_empty() { "<unnamed>" } else { &st.last_program_name }),
+                (None, _) => format!(
+                    "STOPPED {}",
+                    if st.last_program_name.is_empty() {
+                        "<unnamed>"
+                    } else {
+                        &st.last_program_name
+                    }
+                ),
             }
         }
         Command::Running => format!("Program running: {}", shared.state().program.is_some()),
@@ -139,7 +158,10 @@ fn pause(shared: &Shared) -> String {
         let arm = t.arm_state();
         let mut st = shared.state();
         let decel = shared.config.program_stop_deceleration_rad_s2;
-        let setpoint = super::program::Setpoint { q_rad: arm.target_q_rad, qd_rad_s: arm.target_qd_rad_s };
+        let setpoint = super::program::Setpoint {
+            q_rad: arm.target_q_rad,
+            qd_rad_s: arm.target_qd_rad_s,
+        };
         let stop = match (&st.program, st.paused) {
             (Some(p), false) => Some(p.final_stop(&setpoint, decel)),
             _ => None,
@@ -161,7 +183,10 @@ fn unlock(shared: &Shared) -> String {
         let mut st = shared.state();
         match st.protective_stop_since_s {
             Some(since) if now - since < shared.config.unlock_delay_s => {
-                format!("Cannot unlock protective stop until {:.0}s after occurrence. Always inspect cause of protective stop before unlocking", shared.config.unlock_delay_s)
+                format!(
+                    "Cannot unlock protective stop until {:.0}s after occurrence. Always inspect cause of protective stop before unlocking",
+                    shared.config.unlock_delay_s
+                )
             }
             Some(_) => {
                 t.unlock_protective_stop();

@@ -26,6 +26,7 @@ pub mod program;
 mod registers;
 mod rtde_server;
 mod script_server;
+pub mod service;
 
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, TcpListener};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -225,7 +226,11 @@ pub struct UrController {
 
 impl std::fmt::Debug for UrController {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("UrController").field("rtde", &self.rtde_addr).field("script", &self.script_addr).field("dashboard", &self.dashboard_addr).finish_non_exhaustive()
+        f.debug_struct("UrController")
+            .field("rtde", &self.rtde_addr)
+            .field("script", &self.script_addr)
+            .field("dashboard", &self.dashboard_addr)
+            .finish_non_exhaustive()
     }
 }
 
@@ -233,11 +238,21 @@ impl std::fmt::Debug for UrController {
 #[derive(Debug, thiserror::Error)]
 pub enum UrControllerError {
     #[error("binding {what} on {addr}: {source}")]
-    Bind { what: &'static str, addr: SocketAddr, source: std::io::Error },
+    Bind {
+        what: &'static str,
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
     #[error("the address {0} is not a loopback address")]
     NotLoopback(IpAddr),
-    #[error("the emulated {series:?} runs at {want} Hz but the twin's controller cycle is {have} Hz")]
-    CycleMismatch { series: Series, want: f64, have: f64 },
+    #[error(
+        "the emulated {series:?} runs at {want} Hz but the twin's controller cycle is {have} Hz"
+    )]
+    CycleMismatch {
+        series: Series,
+        want: f64,
+        have: f64,
+    },
     #[error("spawning a thread: {0}")]
     Spawn(std::io::Error),
 }
@@ -254,14 +269,38 @@ impl UrController {
         }
         let have = twin.with(|t| t.config().arm.cycle_hz);
         if (have - config.series.cycle_hz()).abs() > 1e-9 {
-            return Err(UrControllerError::CycleMismatch { series: config.series, want: config.series.cycle_hz(), have });
+            return Err(UrControllerError::CycleMismatch {
+                series: config.series,
+                want: config.series.cycle_hz(),
+                have,
+            });
         }
         let rtde = bind("RTDE", SocketAddr::new(config.address, config.rtde_port))?;
-        let script = bind("script port", SocketAddr::new(config.address, config.script_port))?;
-        let dashboard = bind("dashboard", SocketAddr::new(config.address, config.dashboard_port))?;
-        let local = |l: &TcpListener, what| l.local_addr().map_err(|source| UrControllerError::Bind { what, addr: SocketAddr::new(config.address, 0), source });
-        let (rtde_addr, script_addr, dashboard_addr) = (local(&rtde, "RTDE")?, local(&script, "script port")?, local(&dashboard, "dashboard")?);
-        let robot_mode = if config.start_running { teleop_rtde::control::robot_mode::RUNNING } else { teleop_rtde::control::robot_mode::POWER_OFF };
+        let script = bind(
+            "script port",
+            SocketAddr::new(config.address, config.script_port),
+        )?;
+        let dashboard = bind(
+            "dashboard",
+            SocketAddr::new(config.address, config.dashboard_port),
+        )?;
+        let local = |l: &TcpListener, what| {
+            l.local_addr().map_err(|source| UrControllerError::Bind {
+                what,
+                addr: SocketAddr::new(config.address, 0),
+                source,
+            })
+        };
+        let (rtde_addr, script_addr, dashboard_addr) = (
+            local(&rtde, "RTDE")?,
+            local(&script, "script port")?,
+            local(&dashboard, "dashboard")?,
+        );
+        let robot_mode = if config.start_running {
+            teleop_rtde::control::robot_mode::RUNNING
+        } else {
+            teleop_rtde::control::robot_mode::POWER_OFF
+        };
         let state = ControllerState {
             robot_mode,
             safety_mode: teleop_rtde::control::safety_mode::NORMAL,
@@ -287,7 +326,12 @@ impl UrController {
             rtde: rtde_server::Connections::default(),
             rtde_epoch: AtomicU64::new(0),
         });
-        let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| std::thread::Builder::new().name(name.into()).spawn(f).map_err(UrControllerError::Spawn);
+        let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
+            std::thread::Builder::new()
+                .name(name.into())
+                .spawn(f)
+                .map_err(UrControllerError::Spawn)
+        };
         let mut threads = Vec::new();
         {
             let s = shared.clone();
@@ -295,17 +339,33 @@ impl UrController {
         }
         {
             let s = shared.clone();
-            threads.push(spawn("ur-script", Box::new(move || script_server::accept(&s, &script)))?);
+            threads.push(spawn(
+                "ur-script",
+                Box::new(move || script_server::accept(&s, &script)),
+            )?);
         }
         {
             let s = shared.clone();
-            threads.push(spawn("ur-dashboard", Box::new(move || dashboard_server::accept(&s, &dashboard)))?);
+            threads.push(spawn(
+                "ur-dashboard",
+                Box::new(move || dashboard_server::accept(&s, &dashboard)),
+            )?);
         }
         let rtde_acceptor = {
             let s = shared.clone();
-            Some(spawn("ur-rtde", Box::new(move || rtde_server::accept(&s, &rtde, 0)))?)
+            Some(spawn(
+                "ur-rtde",
+                Box::new(move || rtde_server::accept(&s, &rtde, 0)),
+            )?)
         };
-        Ok(Self { shared, rtde_addr, script_addr, dashboard_addr, threads, rtde_acceptor })
+        Ok(Self {
+            shared,
+            rtde_addr,
+            script_addr,
+            dashboard_addr,
+            threads,
+            rtde_acceptor,
+        })
     }
 
     #[must_use]
@@ -345,7 +405,10 @@ impl UrController {
         self.shared.rtde_epoch.fetch_add(1, Ordering::SeqCst);
         self.shared.rtde.close_all();
         // Wake the acceptor so that it sees the new epoch and drops its listener.
-        let _ = std::net::TcpStream::connect_timeout(&self.rtde_addr, std::time::Duration::from_millis(200));
+        let _ = std::net::TcpStream::connect_timeout(
+            &self.rtde_addr,
+            std::time::Duration::from_millis(200),
+        );
         if let Some(t) = self.rtde_acceptor.take() {
             let _ = t.join();
         }
@@ -359,7 +422,12 @@ impl UrController {
         let listener = bind("RTDE", self.rtde_addr)?;
         let epoch = self.shared.rtde_epoch.load(Ordering::SeqCst);
         let s = self.shared.clone();
-        self.rtde_acceptor = Some(std::thread::Builder::new().name("ur-rtde".into()).spawn(move || rtde_server::accept(&s, &listener, epoch)).map_err(UrControllerError::Spawn)?);
+        self.rtde_acceptor = Some(
+            std::thread::Builder::new()
+                .name("ur-rtde".into())
+                .spawn(move || rtde_server::accept(&s, &listener, epoch))
+                .map_err(UrControllerError::Spawn)?,
+        );
         Ok(())
     }
 

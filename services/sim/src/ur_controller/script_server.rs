@@ -19,7 +19,10 @@ pub(crate) fn accept(shared: &Arc<Shared>, listener: &TcpListener) {
         }
         let Ok(stream) = stream else { continue };
         let s = shared.clone();
-        if let Err(e) = std::thread::Builder::new().name("ur-script-conn".into()).spawn(move || serve(&s, stream)) {
+        if let Err(e) = std::thread::Builder::new()
+            .name("ur-script-conn".into())
+            .spawn(move || serve(&s, stream))
+        {
             tracing::warn!("script port: cannot serve a client: {e}");
         }
     }
@@ -53,7 +56,14 @@ fn serve(shared: &Shared, mut stream: TcpStream) {
         match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => raw.extend_from_slice(&buf[..n]),
-            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => continue,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+                ) =>
+            {
+                continue;
+            }
             Err(_) => break,
         }
         // Keep undecodable bytes out of the program text, but not the rest of it.
@@ -61,7 +71,9 @@ fn serve(shared: &Shared, mut stream: TcpStream) {
             Ok(s) => s.len(),
             Err(e) if e.error_len().is_none() => e.valid_up_to(),
             Err(_) => {
-                shared.state().log("script port: text is not UTF-8; connection closed".into());
+                shared
+                    .state()
+                    .log("script port: text is not UTF-8; connection closed".into());
                 break;
             }
         };
@@ -74,13 +86,18 @@ fn serve(shared: &Shared, mut stream: TcpStream) {
             } else {
                 let outside = text[..start].trim().to_owned();
                 let mut st = shared.state();
-                st.log(format!("script port: statement outside a program ignored: {}", outside.lines().next().unwrap_or_default()));
+                st.log(format!(
+                    "script port: statement outside a program ignored: {}",
+                    outside.lines().next().unwrap_or_default()
+                ));
                 st.pending_script = Some(program);
             }
             text.drain(..end);
         }
         if text.len() > MAX_SCRIPT_BYTES {
-            shared.state().log("script port: program text too long; connection closed".into());
+            shared
+                .state()
+                .log("script port: program text too long; connection closed".into());
             break;
         }
     }
