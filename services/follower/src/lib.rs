@@ -9,4 +9,9 @@
 //! them from the `[follower]` section of the configuration file. Services here must never
 //! talk to a device directly (that is the drivers' job) and never block the bus's threads.
 
+pub mod arm_control;
+pub mod contact_detector;
 pub mod gp_estimator;
+pub mod hand_calibration;
+pub mod hand_control;
+pub mod tactile;
