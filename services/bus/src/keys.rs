@@ -191,6 +191,8 @@ streams! {
     HAND_COMMAND: v1::HandCommand = (Leader, "operator", "hand_cmd", Control);
     /// Start / reset / abort of a trial (from the experiment runner or an assistant).
     TRIAL_COMMAND: v1::TrialCommand = (Leader, "experiment", "trial_cmd", Bulk);
+    /// The operator's (autopilot's) object pose estimate at the end of phase 2, for the scorer.
+    OPERATOR_ESTIMATE: v1::PoseEstimate = (Leader, "autopilot", "estimate", Bulk);
     // ---- leader, site-local ----
     /// What the haptic devices measure.
     HAPTIC_DEVICE_STATE: v1::HapticDeviceState = (Leader, "haptics", "device_state", State);

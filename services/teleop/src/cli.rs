@@ -119,19 +119,104 @@ pub struct LatencyArgs {
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
-    /// The recorder under a synthetic full-system load: CPU of the control services with and
-    /// without it, its own CPU, and whether the recordings miss any message.
-    Recorder(BenchRecorderArgs),
     /// Round trip of a 64-byte command through the typed stack vs raw zenoh, side by side.
     Latency(BenchLatencyArgs),
-    /// GP shape estimator update times per stage (N = 100/300/1000, grids 32³/48³/64³).
-    Gp(BenchGpArgs),
     /// VR bridge: time from a mesh message on the bus to its frame leaving the bridge, and
     /// frame sizes, for 1k / 5k / 20k triangle meshes.
     Vr(BenchVrArgs),
+    /// GP shape estimator update times per stage (N = 100/300/1000, grids 32³/48³/64³).
+    Gp(BenchGpArgs),
     /// The leader's device loop on the VirtuoseAPI library (1 kHz cycle times, missed
     /// cycles) and the finger-force pipeline latency from a synthetic follower to the glove.
     Leader(BenchLeaderArgs),
+    /// The recorder under a synthetic full-system load: CPU of the control services with and
+    /// without it, its own CPU, and whether the recordings miss any message.
+    Recorder(BenchRecorderArgs),
+    /// Forward kinematics of the UR5 + Allegro assembly (every link, tip and taxel frame),
+    /// the hand frame's Jacobian and the collision distances, per call.
+    Fk(BenchFkArgs),
+    /// Warm-started arm IK per solve on seeded 500 Hz target streams (the 5 cm circle at
+    /// 0.1 m/s, teleoperation-like lines and arcs), collision terms on and off.
+    Ik(BenchIkArgs),
+    /// Arm path on the twin: latency from a leader pose command to the servoJ target leaving
+    /// the UR5 driver (through arm control's IK and safety), p50/p99.
+    Arm(BenchArmArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchArmArgs {
+    /// Seconds of streaming per run (simulated time runs at real time).
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Leader command rate (Hz).
+    #[arg(long, default_value_t = 500.0)]
+    pub rate: f64,
+    /// Repetitions of the whole measurement.
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    /// Loopback address of the twin's controller emulation (standard UR ports).
+    #[arg(long, default_value = "127.0.0.91")]
+    pub address: String,
+    /// Emulate an e-series controller (500 Hz) instead of a CB3 (125 Hz).
+    #[arg(long)]
+    pub e_series: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchFkArgs {
+    /// Configurations (taken along a seeded continuous path).
+    #[arg(long, default_value_t = 20_000)]
+    pub samples: usize,
+    /// Repetitions of the whole measurement.
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Robot description (default: the embedded urdf/ur5_allegro.urdf).
+    #[arg(long)]
+    pub urdf: Option<PathBuf>,
+    /// Print the figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchIkArgs {
+    /// Warm solves per scenario and mode.
+    #[arg(long, default_value_t = 5_000)]
+    pub solves: usize,
+    /// Blocks the stream is split into, alternating collisions on/off.
+    #[arg(long, default_value_t = 5)]
+    pub blocks: usize,
+    /// Repetitions of the whole measurement.
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    /// Seed of the teleoperation-like stream.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Robot description (default: the embedded urdf/ur5_allegro.urdf).
+    #[arg(long)]
+    pub urdf: Option<PathBuf>,
+    /// Print the figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchLeaderArgs {
+    /// The VirtuoseAPI library (default: the fake of this repository, next to this
+    /// executable or built with cargo).
+    #[arg(long)]
+    pub library: Option<PathBuf>,
+    /// Duration of the device-loop run (s).
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Force steps measured per configuration of the pipeline benchmark.
+    #[arg(long, default_value_t = 40)]
+    pub steps: usize,
+    /// Print the figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -161,6 +246,55 @@ pub struct BenchLatencyArgs {
     /// Print the figures as one JSON line as well.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Taxel layout of the twin's fingertips.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TaxelLayoutArg {
+    /// Four 3-axis taxels per fingertip, like the paper's MLX90393 sensors.
+    Paper,
+    /// A 4 x 4 uSkin-like patch per fingertip.
+    Uskin,
+}
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Object configuration: O1, O2 or O3.
+    #[arg(long, default_value = "O1")]
+    pub scene: String,
+    /// Seed of the scene (start jitter) and of the sensors' noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Step as fast as possible through a scripted grasp and print step time and real-time factor.
+    #[arg(long)]
+    pub bench: bool,
+    /// Benchmark blocks and physics steps per block.
+    #[arg(long, default_value_t = 7)]
+    pub blocks: usize,
+    #[arg(long, default_value_t = 3000)]
+    pub steps: usize,
+    /// Print the benchmark figures as one JSON line as well.
+    #[arg(long)]
+    pub json: bool,
+    /// The UR controller's cycle: 125 (CB3) or 500 (e-series).
+    #[arg(long, default_value_t = 125.0)]
+    pub cycle_hz: f64,
+    #[arg(long, value_enum, default_value_t = TaxelLayoutArg::Paper)]
+    pub layout: TaxelLayoutArg,
+    /// Run the scripted grasp over and over (a demonstration without any client).
+    #[arg(long)]
+    pub demo_grasp: bool,
+    /// Rate of the ground-truth stream.
+    #[arg(long, default_value_t = 50.0)]
+    pub ground_truth_hz: f64,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Seconds between status lines.
+    #[arg(long, default_value_t = 2.0)]
+    pub status_period: f64,
+    #[command(flatten)]
+    pub session: SessionArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -302,143 +436,4 @@ pub struct BenchRecorderArgs {
     /// Print the figures as one JSON line as well.
     #[arg(long)]
     pub json: bool,
-}
-
-#[derive(Debug, Args)]
-pub struct RecordArgs {
-    #[command(flatten)]
-    pub session: SessionArgs,
-    /// The site the recorder counts as (its clock stamps log_time).
-    #[arg(long, value_enum, default_value = "follower")]
-    pub site: SiteArg,
-    /// Service configuration: its `[<site>.recorder]` section, and its bus when no -e/-l is given.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Directory for the MCAP files (default: the config's, else ./recordings).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// One file for the whole run instead of one per trial.
-    #[arg(long)]
-    pub no_split: bool,
-    /// Close a chunk at least this often (ms, ≤ 1000): what a crash can lose.
-    #[arg(long)]
-    pub flush_interval_ms: Option<u64>,
-    /// The robot model to attach (default: urdf/ur5_allegro.urdf if it exists).
-    #[arg(long)]
-    pub urdf: Option<PathBuf>,
-    /// Stop after this many seconds.
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// Write the final per-stream counts (and CPU time) as JSON here.
-    #[arg(long)]
-    pub stats_json: Option<PathBuf>,
-}
-
-#[derive(Debug, Args)]
-pub struct ReplayArgs {
-    /// The MCAP recording.
-    pub file: PathBuf,
-    #[command(flatten)]
-    pub session: SessionArgs,
-    /// Playback speed: 1 is real time, 2 twice as fast.
-    #[arg(long, default_value_t = 1.0)]
-    pub speed: f64,
-    /// Seconds to wait after declaring the publishers, before the first message.
-    #[arg(long, default_value_t = 0.5)]
-    pub lead_in_s: f64,
-    /// Replay only keys starting with this (repeatable), e.g. teleop/follower/gp.
-    #[arg(long)]
-    pub include: Vec<String>,
-}
-
-#[derive(Debug, Args)]
-pub struct ReportArgs {
-    /// One row per trial (schema: services/analysis/TRIALS_CSV.md).
-    #[arg(long)]
-    pub trials: PathBuf,
-    /// Directory for the tables and figures (created if needed).
-    #[arg(long)]
-    pub out: PathBuf,
-}
-
-#[derive(Debug, Args)]
-pub struct BenchRecorderArgs {
-    /// Seconds per measured block.
-    #[arg(long, default_value_t = 8.0)]
-    pub seconds: f64,
-    /// Pairs of blocks (without, with the recorder).
-    #[arg(long, default_value_t = 3)]
-    pub blocks: usize,
-    /// Keep the recordings in this directory.
-    #[arg(long)]
-    pub keep: Option<PathBuf>,
-    /// Print the figures as one JSON line as well.
-    #[arg(long)]
-    pub json: bool,
-}
-
-#[derive(Debug, Args)]
-pub struct BenchLeaderArgs {
-    /// The VirtuoseAPI library (default: the fake of this repository, next to this
-    /// executable or built with cargo).
-    #[arg(long)]
-    pub library: Option<PathBuf>,
-    /// Duration of the device-loop run (s).
-    #[arg(long, default_value_t = 10.0)]
-    pub seconds: f64,
-    /// Force steps measured per configuration of the pipeline benchmark.
-    #[arg(long, default_value_t = 40)]
-    pub steps: usize,
-    /// Print the figures as one JSON line as well.
-    #[arg(long)]
-    pub json: bool,
-}
-
-/// Taxel layout of the twin's fingertips.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum TaxelLayoutArg {
-    /// Four 3-axis taxels per fingertip, like the paper's MLX90393 sensors.
-    Paper,
-    /// A 4 x 4 uSkin-like patch per fingertip.
-    Uskin,
-}
-
-#[derive(Debug, Args)]
-pub struct SimArgs {
-    /// Object configuration: O1, O2 or O3.
-    #[arg(long, default_value = "O1")]
-    pub scene: String,
-    /// Seed of the scene (start jitter) and of the sensors' noise.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Step as fast as possible through a scripted grasp and print step time and real-time factor.
-    #[arg(long)]
-    pub bench: bool,
-    /// Benchmark blocks and physics steps per block.
-    #[arg(long, default_value_t = 7)]
-    pub blocks: usize,
-    #[arg(long, default_value_t = 3000)]
-    pub steps: usize,
-    /// Print the benchmark figures as one JSON line as well.
-    #[arg(long)]
-    pub json: bool,
-    /// The UR controller's cycle: 125 (CB3) or 500 (e-series).
-    #[arg(long, default_value_t = 125.0)]
-    pub cycle_hz: f64,
-    #[arg(long, value_enum, default_value_t = TaxelLayoutArg::Paper)]
-    pub layout: TaxelLayoutArg,
-    /// Run the scripted grasp over and over (a demonstration without any client).
-    #[arg(long)]
-    pub demo_grasp: bool,
-    /// Rate of the ground-truth stream.
-    #[arg(long, default_value_t = 50.0)]
-    pub ground_truth_hz: f64,
-    /// Stop after this many seconds (default: run until Ctrl-C).
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// Seconds between status lines.
-    #[arg(long, default_value_t = 2.0)]
-    pub status_period: f64,
-    #[command(flatten)]
-    pub session: SessionArgs,
 }

@@ -40,6 +40,13 @@ pub struct SiteConfig {
     /// Follower: the GP shape estimator (prior, bounds, grid, R, σ², merge spacing, cap, rate).
     #[serde(default)]
     pub gp: teleop_follower::gp_estimator::GpEstimatorConfig,
+    /// Follower: arm control (workspace box, joint-step gate, limits, watchdog) and its UR5
+    /// driver (`robot = "ur5"` with `driver.host`, or `"twin"` for the twin's controller).
+    #[serde(default)]
+    pub arm: teleop_follower::arm_control::ArmControlConfig,
+    /// Follower: the digital twin service (scene, seed, speed, UR controller emulation).
+    #[serde(default)]
+    pub twin: teleop_sim::ur_controller::service::TwinServiceConfig,
     /// Either site: the MCAP recorder (output directory, flush interval, compression, URDF),
     /// used where `services` lists "recorder".
     #[serde(default)]
@@ -48,7 +55,19 @@ pub struct SiteConfig {
 
 impl Default for SiteConfig {
     fn default() -> Self {
-        Self { bus: BusConfig::default(), services: Vec::new(), monitor: MonitorConfig::default(), vr: teleop_vr_bridge::VrBridgeConfig::default(), devices: teleop_virtuose::DevicesConfig::default(), operator: teleop_leader::OperatorConfig::default(), haptics: teleop_leader::HapticsConfig::default(), gp: teleop_follower::gp_estimator::GpEstimatorConfig::default(), recorder: teleop_recorder::RecorderConfig::default() }
+        Self {
+            bus: BusConfig::default(),
+            services: Vec::new(),
+            monitor: MonitorConfig::default(),
+            vr: teleop_vr_bridge::VrBridgeConfig::default(),
+            devices: teleop_virtuose::DevicesConfig::default(),
+            operator: teleop_leader::OperatorConfig::default(),
+            haptics: teleop_leader::HapticsConfig::default(),
+            gp: teleop_follower::gp_estimator::GpEstimatorConfig::default(),
+            arm: teleop_follower::arm_control::ArmControlConfig::default(),
+            twin: teleop_sim::ur_controller::service::TwinServiceConfig::default(),
+            recorder: teleop_recorder::RecorderConfig::default(),
+        }
     }
 }
 

@@ -82,6 +82,7 @@ fn tactile() -> v1::TactileFrame {
         cols: 4,
         raw: (0..48).map(|k| 32_000 + k).collect(),
         force_n: (0..48).map(|k| k as f32 * 0.01).collect(),
+        ..Default::default()
     };
     v1::TactileFrame {
         sensors: teleop_msgs::FINGERS.iter().map(|&f| sensor(f)).collect(),

@@ -3,6 +3,8 @@
 
 use std::{collections::BTreeMap, time::Duration};
 
+use anyhow::Context as _;
+
 use teleop_bus::{Bus, BusConfig, Site, SubscribeOptions, keys};
 use teleop_msgs::v1;
 
@@ -18,6 +20,8 @@ pub fn bus_config(args: &SessionArgs) -> BusConfig {
         listen: args.listen.clone(),
         connect: args.connect.clone(),
         multicast_scouting: args.multicast_scouting,
+        // A tool pointed at the wrong address should say so, not wait forever.
+        connect_timeout_ms: (!args.connect.is_empty()).then_some(10_000),
     }
 }
 
@@ -71,7 +75,10 @@ pub fn format_table(all: &BTreeMap<String, v1::SiteStats>) -> String {
 pub fn run(args: LatencyArgs) -> anyhow::Result<()> {
     let rt = runtime::build_runtime()?;
     rt.block_on(async move {
-        let bus = Bus::open(Site::Leader, &bus_config(&args.session)).await?;
+        let config = bus_config(&args.session);
+        let bus = Bus::open(Site::Leader, &config)
+            .await
+            .with_context(|| format!("joining the system at {}", config.connect.join(", ")))?;
         let shutdown = runtime::shutdown_on_signal(args.duration);
         let sub = bus.subscriber(&keys::monitor_stats(Site::Leader), SubscribeOptions::default().any_site()).await?;
         let mut latest: BTreeMap<String, v1::SiteStats> = BTreeMap::new();

@@ -1,17 +1,19 @@
 //! One module per subcommand. Each exposes `run(args)`; this module only dispatches.
 
+mod bench_arm;
 mod bench_gp;
 mod bench_latency;
-mod bench_leader;
 mod bench_recorder;
 mod bench_vr;
+mod bench_leader;
+mod bench_kinematics;
 mod demo;
 mod gp;
 mod latency;
-mod sim;
 mod record;
 mod replay;
 mod report;
+mod sim;
 mod site;
 mod up;
 
@@ -24,16 +26,19 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Run(args) => up::run_one(args),
         Command::Latency(args) => latency::run(args),
         Command::Sim(args) => sim::run(args),
+        Command::Gp(cmd) => gp::run(cmd),
         Command::Record(args) => record::run(args),
         Command::Replay(args) => replay::run(args),
         Command::Report(args) => report::run(args),
-        Command::Gp(cmd) => gp::run(cmd),
         Command::Bench(bench) => match bench {
             BenchCommand::Latency(args) => bench_latency::run(args),
+            BenchCommand::Vr(args) => bench_vr::run(args),
+            BenchCommand::Gp(args) => bench_gp::run(args),
             BenchCommand::Leader(args) => bench_leader::run(args),
             BenchCommand::Recorder(args) => bench_recorder::run(args),
-            BenchCommand::Gp(args) => bench_gp::run(args),
-            BenchCommand::Vr(args) => bench_vr::run(args),
+            BenchCommand::Fk(args) => bench_kinematics::run_fk(args),
+            BenchCommand::Ik(args) => bench_kinematics::run_ik(args),
+            BenchCommand::Arm(args) => bench_arm::run(args),
         },
     }
 }

@@ -25,10 +25,25 @@ pub fn known_services(site: Site) -> Vec<&'static str> {
     if site == Site::Follower {
         // Test scene for the VR page while no follower publishes one (`teleop demo --synthetic-scene`).
         known.push(teleop_vr_bridge::synth::SERVICE);
+        // Arm control (IK + safety + UR5 driver) and the digital twin with its UR controller
+        // emulation: chosen per deployment (`services = [..., "twin", "arm"]`).
+        known.push(teleop_follower::arm_control::SERVICE);
+        known.push(teleop_sim::ur_controller::service::SERVICE);
     }
     // Not started by default: recording is a choice, made per site in `services`.
     known.push(teleop_recorder::SERVICE);
     known
+}
+
+/// Checks that every name is a service of `site`.
+pub fn validate(site: Site, names: &[String]) -> anyhow::Result<()> {
+    let known = known_services(site);
+    for name in names {
+        if !known.contains(&name.as_str()) {
+            bail!("unknown service '{name}' on the {site} site (known: {})", known.join(", "));
+        }
+    }
+    Ok(())
 }
 
 /// The services of one site running on a bus.
@@ -56,8 +71,8 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
     };
     let mut tasks = JoinSet::new();
     let mut monitor = None;
-    let mut leader = LeaderWiring::new(&names);
     let mut vr = None;
+    let mut leader = LeaderWiring::new(&names);
     for name in &names {
         match name.as_str() {
             "monitor" => {
@@ -66,14 +81,6 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
                 spawn(&mut tasks, service, &bus, shutdown);
             }
             "echo" if site == Site::Follower => spawn(&mut tasks, EchoService, &bus, shutdown),
-            "devices" | "operator" | "haptics" if site == Site::Leader => {
-                leader.start(name, config, monitor.clone(), &mut tasks, &bus, shutdown)?;
-            }
-            "gp" if site == Site::Follower => {
-                let service = teleop_follower::gp_estimator::GpEstimatorService::new(config.gp.clone())
-                    .map_err(|e| anyhow::anyhow!("[follower.gp] configuration: {e}"))?;
-                spawn(&mut tasks, service, &bus, shutdown);
-            }
             "vr" if site == Site::Leader => {
                 let service = teleop_vr_bridge::VrBridge::new(config.vr.clone());
                 vr = Some(service.handle());
@@ -82,6 +89,22 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
             teleop_vr_bridge::synth::SERVICE if site == Site::Follower => {
                 let scene = teleop_vr_bridge::synth::SynthConfig { urdf: config.vr.urdf.clone(), ..Default::default() };
                 spawn(&mut tasks, teleop_vr_bridge::synth::SyntheticScene::new(scene), &bus, shutdown);
+            }
+            teleop_follower::arm_control::SERVICE if site == Site::Follower => {
+                let service = teleop_follower::arm_control::ArmControlService::new(arm_config(config))
+                    .map_err(|e| anyhow::anyhow!("[follower.arm] configuration: {e}"))?;
+                spawn(&mut tasks, service, &bus, shutdown);
+            }
+            teleop_sim::ur_controller::service::SERVICE if site == Site::Follower => {
+                spawn(&mut tasks, teleop_sim::ur_controller::service::TwinService::new(config.twin.clone()), &bus, shutdown);
+            }
+            "gp" if site == Site::Follower => {
+                let service = teleop_follower::gp_estimator::GpEstimatorService::new(config.gp.clone())
+                    .map_err(|e| anyhow::anyhow!("[follower.gp] configuration: {e}"))?;
+                spawn(&mut tasks, service, &bus, shutdown);
+            }
+            "devices" | "operator" | "haptics" if site == Site::Leader => {
+                leader.start(name, config, monitor.clone(), &mut tasks, &bus, shutdown)?;
             }
             teleop_recorder::SERVICE => {
                 // The recording carries the configuration it was made with: this site's section.
@@ -95,6 +118,20 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
         }
     }
     Ok(RunningSite { site, bus, services: names, monitor, vr, tasks })
+}
+
+/// Arm control's configuration; with `robot = "twin"` its driver connects to the twin's
+/// controller emulation (address and ports of `[follower.twin.controller]`).
+pub fn arm_config(config: &SiteConfig) -> teleop_follower::arm_control::ArmControlConfig {
+    let mut arm = config.arm.clone();
+    if arm.robot == teleop_follower::arm_control::Robot::Twin {
+        let c = &config.twin.controller;
+        arm.driver.host = c.address.to_string();
+        arm.driver.rtde_port = c.rtde_port;
+        arm.driver.script_port = c.script_port;
+        arm.driver.dashboard_port = c.dashboard_port;
+    }
+    arm
 }
 
 /// The leader's services: the operator mapping and the haptic rendering share their

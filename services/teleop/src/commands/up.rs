@@ -20,6 +20,14 @@ fn sites(arg: SiteArg) -> Vec<Site> {
 }
 
 async fn run_sites(config: TeleopConfig, which: Vec<Site>, only: Option<String>, shutdown: Shutdown) -> anyhow::Result<()> {
+    // Refuse unknown services before opening any session.
+    for site in &which {
+        if let Some(name) = &only {
+            site::validate(*site, std::slice::from_ref(name))?;
+        } else {
+            site::validate(*site, &config.site(*site).services)?;
+        }
+    }
     let mut running = Vec::new();
     for site in which {
         let site_cfg = config.site(site);

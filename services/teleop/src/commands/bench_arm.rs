@@ -1,0 +1,192 @@
+//! `teleop bench arm`: the follower's arm path on the twin, measured from the header stamp of
+//! a leader pose command to the moment the UR5 driver writes the servoJ target derived from
+//! it to the RTDE socket (bus → arm control's checks and IK → velocity/acceleration limiter
+//! → driver). The twin steps in real time on its own thread, as in a live run; both sites run
+//! in this process, so both ends read one clock.
+
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use nalgebra::Vector3;
+use teleop_bus::{Bus, BusConfig, Service as _, Shutdown, free_loopback_port, keys, keys::Site};
+use teleop_follower::arm_control::{ArmControlConfig, ArmControlService, Robot};
+use teleop_kinematics::{Model, names};
+use teleop_msgs::{convert, v1};
+use teleop_sim::ur_controller::service::{TwinService, TwinServiceConfig};
+use teleop_sim::ur_controller::{Series, UrControllerConfig};
+use teleop_ur5::Ur5DriverConfig;
+
+use crate::cli::BenchArmArgs;
+use crate::runtime;
+
+fn percentile(sorted: &[i64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    #[allow(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        clippy::cast_precision_loss
+    )]
+    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
+    #[allow(clippy::cast_precision_loss)]
+    let v = sorted[i] as f64;
+    v * 1e-6
+}
+
+pub fn run(args: BenchArmArgs) -> anyhow::Result<()> {
+    runtime::init_tracing();
+    let rt = runtime::build_runtime()?;
+    let series = if args.e_series {
+        Series::ESeries
+    } else {
+        Series::Cb3
+    };
+    println!(
+        "bench arm: {} runs of {:.0} s, leader commands at {:.0} Hz, {:?} controller ({:.0} Hz) on {} (the machine may be loaded: figures are noisy)",
+        args.runs,
+        args.seconds,
+        args.rate,
+        series,
+        series.cycle_hz(),
+        args.address
+    );
+    let mut medians = Vec::new();
+    let mut p99s = Vec::new();
+    for run in 0..args.runs.max(1) {
+        let (lat, sent, commands) = rt.block_on(one_run(&args, series))?;
+        let mut sorted = lat.clone();
+        sorted.sort_unstable();
+        let (p50, p99, max) = (
+            percentile(&sorted, 0.5),
+            percentile(&sorted, 0.99),
+            percentile(&sorted, 1.0),
+        );
+        println!(
+            "  run {}: {} commands, {} servo targets sent, {} with a command stamp: p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms",
+            run + 1,
+            commands,
+            sent,
+            sorted.len(),
+            p50,
+            p99,
+            max
+        );
+        medians.push(p50);
+        p99s.push(p99);
+    }
+    medians.sort_by(f64::total_cmp);
+    p99s.sort_by(f64::total_cmp);
+    println!(
+        "leader command -> servoJ on the wire: p50 {:.3} ms, p99 {:.3} ms (medians over runs)",
+        medians[medians.len() / 2],
+        p99s[p99s.len() / 2]
+    );
+    Ok(())
+}
+
+async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64>, u64, u64)> {
+    let controller = UrControllerConfig {
+        address: args.address.parse().context("--address")?,
+        series,
+        ..UrControllerConfig::default()
+    };
+    let twin_cfg = TwinServiceConfig {
+        controller,
+        ..TwinServiceConfig::default()
+    };
+    let (runner, ctrl) =
+        TwinService::start(&twin_cfg).map_err(|e| anyhow::anyhow!("starting the twin: {e}"))?;
+    let port = free_loopback_port()?;
+    let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await?;
+    let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await?;
+    let model = Model::ur5_allegro().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let q = runner.twin().with(|t| t.arm_state().q_rad);
+    let mut full = model.reference_configuration();
+    full[..6].copy_from_slice(&q);
+    let mut poses = model.new_poses();
+    model
+        .forward_kinematics(&full, &mut poses)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let start = *poses.get(
+        model
+            .frame(names::HAND_TCP)
+            .map_err(|e| anyhow::anyhow!("{e}"))?,
+    );
+    let mut cfg = ArmControlConfig {
+        robot: Robot::Twin,
+        driver: Ur5DriverConfig {
+            host: args.address.clone(),
+            ..Ur5DriverConfig::default()
+        },
+        ..ArmControlConfig::default()
+    };
+    for i in 0..3 {
+        cfg.workspace_min_m[i] = start.translation.vector[i] - 0.3;
+        cfg.workspace_max_m[i] = start.translation.vector[i] + 0.3;
+    }
+    let mut service = ArmControlService::new(cfg)?;
+    let counters = service.counters();
+    let driver_rx = service.driver_handle();
+    let shutdown = Shutdown::new();
+    let task = tokio::spawn(service.run(follower.clone(), shutdown.clone()));
+    let driver = tokio::time::timeout(Duration::from_secs(60), driver_rx)
+        .await
+        .context("driver start")?
+        .context("driver")?;
+    let t0 = Instant::now();
+    while !driver.is_ready() {
+        anyhow::ensure!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the driver did not become ready"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let publisher = leader.publisher(&keys::ARM_COMMAND, "operator").await?;
+    // Warm-up: the link and the IK settle before anything is counted.
+    let period = Duration::from_secs_f64(1.0 / args.rate.max(1.0));
+    let mut tick = tokio::time::interval(period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut commands = 0u64;
+    let started = Instant::now();
+    let warmup = 1.0;
+    while started.elapsed().as_secs_f64() < warmup + args.seconds {
+        tick.tick().await;
+        let t = started.elapsed().as_secs_f64();
+        // A 3 cm circle at 0.1 m/s, entered smoothly.
+        let w = 0.1 / 0.03;
+        let ramp = (t / 1.0).min(1.0);
+        let d = Vector3::new(
+            0.03 * ramp * ((w * t).cos() - 1.0),
+            0.03 * ramp * (w * t).sin(),
+            0.0,
+        );
+        let mut target = start;
+        target.translation.vector += d;
+        let mut msg = v1::ArmCommand {
+            target_pose: Some(convert::pose(&target)),
+            enable: true,
+            ..Default::default()
+        };
+        publisher.put(&mut msg).await?;
+        if t < warmup {
+            let _ = driver.take_latencies_ns();
+        } else {
+            commands += 1;
+        }
+    }
+    let lat = driver.take_latencies_ns();
+    let sent = counters.servo_sent.load(Ordering::Relaxed);
+    shutdown.trigger();
+    let _ = tokio::time::timeout(Duration::from_secs(30), task).await;
+    drop(driver);
+    let _ = leader.close().await;
+    let _ = follower.close().await;
+    tokio::task::spawn_blocking(move || {
+        ctrl.stop();
+        runner.stop();
+    })
+    .await?;
+    Ok((lat, sent, commands))
+}
