@@ -1,0 +1,113 @@
+# Follower site (next to the robot): the site's zenoh router, which connects to the leader's
+# over TLS, and one container per service.
+#
+#   deploy/certs/make-dev-ca.sh                     (once; or install your own CA's certs)
+#   LEADER_ADDR=<leader host IP> docker compose -f deploy/follower/docker-compose.yml --profile twin up -d
+#   LEADER_ADDR=<leader host IP> docker compose -f deploy/follower/docker-compose.yml --profile robot up -d
+#
+# Profiles: `twin` runs the digital twin (physics, UR controller emulation) and arm control
+# against it; `robot` runs arm control against the real UR5 (`[follower.arm.driver] host`
+# in teleop.toml). The monitor, echo and GP services run in both.
+#
+# Every service shares the router's network namespace and reaches it on tcp/127.0.0.1:7447
+# in client mode, as on a plain host. Nothing is published: the router dials out.
+
+
+x-service: &service
+  image: ${TELEOP_IMAGE:-teleop:dev}
+  build:
+    context: ../..
+    dockerfile: deploy/Dockerfile
+  network_mode: "service:router"
+  depends_on:
+    - router
+  restart: unless-stopped
+  init: true
+  stop_grace_period: 10s
+  environment:
+    RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
+  volumes:
+    - ./teleop.toml:/etc/teleop/teleop.toml:ro
+    - ./teleop-twin.toml:/etc/teleop/teleop-twin.toml:ro
+    - follower-data:/var/lib/teleop
+
+x-health: &health
+  interval: 10s
+  timeout: 8s
+  retries: 3
+  start_period: 20s
+
+services:
+  router:
+    # The upstream zenoh router, pinned to the zenoh version the services are built with.
+    image: eclipse/zenohd:1.10.2
+    # The leader router's address; the name `leader-router` is in its certificate.
+    command: ["-c", "/etc/zenoh/router.json5", "-e", "tls/leader-router:7448"]
+    extra_hosts:
+      - "leader-router:${LEADER_ADDR:?set LEADER_ADDR to the leader host's address}"
+    working_dir: /etc/zenoh
+    volumes:
+      - ./zenoh/router.json5:/etc/zenoh/router.json5:ro
+      - ./zenoh/certs:/etc/zenoh/certs:ro
+    restart: unless-stopped
+
+  monitor:
+    <<: *service
+    command: ["run", "monitor", "--site", "follower", "--config", "/etc/teleop/teleop.toml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "teleop", "alive", "--mode", "client", "-e", "tcp/127.0.0.1:7447", "follower/monitor"]
+
+  echo:
+    <<: *service
+    command: ["run", "echo", "--site", "follower", "--config", "/etc/teleop/teleop.toml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "teleop", "alive", "--mode", "client", "-e", "tcp/127.0.0.1:7447", "follower/echo"]
+
+  gp:
+    <<: *service
+    command: ["run", "gp", "--site", "follower", "--config", "/etc/teleop/teleop.toml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "teleop", "alive", "--mode", "client", "-e", "tcp/127.0.0.1:7447", "follower/gp"]
+
+  recorder:
+    <<: *service
+    command: ["run", "recorder", "--site", "follower", "--config", "/etc/teleop/teleop.toml"]
+    stop_grace_period: 30s
+    healthcheck:
+      <<: *health
+      test: ["CMD", "teleop", "alive", "--mode", "client", "-e", "tcp/127.0.0.1:7447", "follower/recorder"]
+
+  # ---- real hardware ----
+  arm:
+    <<: *service
+    profiles: ["robot"]
+    command: ["run", "arm", "--site", "follower", "--config", "/etc/teleop/teleop.toml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "teleop", "alive", "--mode", "client", "-e", "tcp/127.0.0.1:7447", "follower/arm"]
+
+  # ---- digital twin instead of hardware ----
+  twin:
+    <<: *service
+    profiles: ["twin"]
+    command: ["run", "twin", "--site", "follower", "--config", "/etc/teleop/teleop-twin.toml"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "teleop", "alive", "--mode", "client", "-e", "tcp/127.0.0.1:7447", "follower/twin"]
+
+  arm-twin:
+    <<: *service
+    profiles: ["twin"]
+    command: ["run", "arm", "--site", "follower", "--config", "/etc/teleop/teleop-twin.toml"]
+    depends_on:
+      - router
+      - twin
+    healthcheck:
+      <<: *health
+      test: ["CMD", "teleop", "alive", "--mode", "client", "-e", "tcp/127.0.0.1:7447", "follower/arm"]
+
+volumes:
+  follower-data:
