@@ -146,8 +146,13 @@ json_get() { "$PY" -c "import json,sys; print(json.loads(sys.argv[1]).get(sys.ar
 
 # Leader→follower RTT p50 (ms) from the leader monitor's stats (`teleop latency --once`).
 rtt_p50() {
-  in_l timeout 30 "$TELEOP" latency --once --mode client -e "$SITE_EP" 2>/dev/null |
-    sed -n 's/.*leader→follower RTT p50 \([0-9.]*\) ms.*/\1/p' | head -n 1
+  local i v
+  for i in 1 2 3; do
+    v=$(in_l timeout 30 "$TELEOP" latency --once --mode client -e "$SITE_EP" 2>/dev/null |
+      sed -n 's/.*leader→follower RTT p50 \([0-9.]*\) ms.*/\1/p' | head -n 1)
+    [[ -n "$v" ]] && break
+  done
+  echo "$v"
 }
 degraded() {
   in_l timeout 30 "$TELEOP" latency --once --mode client -e "$SITE_EP" 2>/dev/null | grep 'leader→follower' | grep -c DEGRADED
@@ -188,6 +193,11 @@ check_rtt() {
   else
     fail "rtt: 50 ms one-way delay → RTT p50 ${with:-none} ms (bound 80–120 ms; baseline ${base:-?} ms)"
   fi
+  # Jitter on top (reported, not bounded: the delay line keeps byte order, so jitter shows
+  # mostly in p99).
+  log "proxy: $(proxy_cmd 'latency 50 10')"
+  sleep 12
+  log "with 50 ± 10 ms one-way: $(in_l timeout 30 "$TELEOP" latency --once --mode client -e "$SITE_EP" 2>/dev/null | grep -m1 -o 'leader→follower RTT p50 [0-9.]* ms p99 [0-9.]* ms max [0-9.]* ms')"
   log "proxy: $(proxy_cmd 'clear')"
   sleep 2
 }
