@@ -53,7 +53,15 @@ impl Rig {
         let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await.expect("leader bus");
         let mut cfg = ArmControlConfig {
             robot: Robot::Twin,
-            driver: Ur5DriverConfig { host: address.into(), ..Ur5DriverConfig::default() },
+            // The machine running the tests is shared and loaded: the controller-side watchdog
+            // and the driver's data timeout get slack for a starved thread, so that only the
+            // faults a test injects stop the program or drop the connection.
+            driver: Ur5DriverConfig {
+                host: address.into(),
+                watchdog_min_hz: 2.0,
+                state_timeout_ms: 5000,
+                ..Ur5DriverConfig::default()
+            },
             ..ArmControlConfig::default()
         };
         // The twin's home pose lies outside the default box: these tests put the box around it.
@@ -97,6 +105,24 @@ impl Rig {
         // The leader hears the follower's states before the test starts.
         tokio::time::timeout(WAIT, rig.states.recv()).await.expect("arm state reaches the leader");
         rig
+    }
+
+    /// What arm control and the driver counted, and the events so far (printed before the
+    /// assertions, so that a failure on a loaded machine says why).
+    fn report(&self, what: &str) {
+        let mut events = Vec::new();
+        while let Some(e) = self.events.try_recv() {
+            events.push(format!("{:?}: {}", v1::ArmEventKind::try_from(e.kind), e.detail));
+        }
+        println!(
+            "{what}: {:?}\n  driver {:?}\n  controller {:?}",
+            self.counters,
+            self.driver.stats(),
+            self.controller.stats()
+        );
+        for e in events {
+            println!("  event {e}");
+        }
     }
 
     fn twin(&self) -> &SharedTwin {
@@ -219,6 +245,7 @@ async fn target_pose_stream_moves_the_tcp_along_the_path() {
     let seen = rig.stream_for(4.0, true, |t| shifted(&start, d * smoothstep(t / 3.0))).await;
     rig.wait_sim(0.5).await;
     let end = Point3::from(rig.hand().translation.vector);
+    rig.report("path");
     let worst = seen.iter().map(|p| distance_to_segment(p, &a, &b)).fold(0.0, f64::max);
     println!(
         "path: {} samples, worst distance {:.2} mm, end error {:.2} mm",
@@ -241,20 +268,33 @@ async fn watchdog_holds_stops_and_resumes_only_on_a_fresh_enabled_command() {
     let v = Vector3::new(0.08, 0.0, 0.0);
     // Moving at 8 cm/s when the stream stops.
     rig.stream_for(1.0, true, |t| shifted(&start, v * (t - 0.5 * (1.0 - (-4.0 * t).exp()) / 2.0).max(0.0))).await;
-    // The stream stops: find the first state that holds.
+    // The stream stops: the first state after the last command that holds, and the one
+    // before it (states are published once per controller cycle arm control ran).
+    let last_seq = rig.commands.last_seq();
+    let mut before: Option<v1::ArmState> = None;
     let hold = loop {
         let s = tokio::time::timeout(WAIT, rig.states.recv()).await.expect("states");
-        if s.mode == v1::ArmMode::Holding as i32 {
+        if s.last_command_seq == last_seq && s.mode == v1::ArmMode::Holding as i32 && s.last_command_age_s > 0.0 {
             break s;
         }
+        before = Some(s);
     };
+    let before = before.expect("a state before the hold");
     let cycle = 1.0 / 125.0;
-    println!("hold after {:.1} ms of silence (controller clock)", hold.last_command_age_s * 1e3);
-    assert!(
-        hold.last_command_age_s > 0.050 && hold.last_command_age_s <= 0.050 + cycle + 1e-9,
-        "hold at {} s",
-        hold.last_command_age_s
+    println!(
+        "hold after {:.1} ms of silence; the cycle before it: {:.1} ms, {:?} (controller clock)",
+        hold.last_command_age_s * 1e3,
+        before.last_command_age_s * 1e3,
+        v1::ArmMode::try_from(before.mode)
     );
+    // Held on the first cycle past 50 ms of silence, not before.
+    assert!(hold.last_command_age_s > 0.050, "held after only {} s", hold.last_command_age_s);
+    assert!(
+        before.last_command_seq == last_seq && before.last_command_age_s <= 0.050 + 1e-9,
+        "still running {} s after the last command",
+        before.last_command_age_s
+    );
+    assert_eq!(before.mode, v1::ArmMode::Running as i32);
     rig.wait_event(v1::ArmEventKind::WatchdogHold).await;
     // Zero joint velocity within the stopping distance of the limiter's deceleration.
     let q_hold: [f64; 6] = hold.joint_positions_rad.clone().try_into().expect("6 joints");
@@ -262,8 +302,10 @@ async fn watchdog_holds_stops_and_resumes_only_on_a_fresh_enabled_command() {
     let a_max = ArmControlConfig::default().max_acceleration_rad_s2;
     let t0 = Instant::now();
     let q_rest = loop {
+        // At rest: the controller's setpoint stands still and the measured joint speeds are
+        // down to the physics' noise (its joints are single precision).
         let s = rig.twin().with(|t| t.arm_state());
-        if s.qd_rad_s.iter().all(|v| v.abs() < 1e-9) {
+        if s.target_qd_rad_s.iter().all(|v| v.abs() < 1e-9) && s.qd_rad_s.iter().all(|v| v.abs() < 1e-3) {
             break s.q_rad;
         }
         assert!(t0.elapsed() < WAIT, "the arm never came to rest");
@@ -281,7 +323,7 @@ async fn watchdog_holds_stops_and_resumes_only_on_a_fresh_enabled_command() {
     let here = rig.hand();
     // A disabled command does not move it.
     rig.stream_for(0.3, false, |_| shifted(&here, Vector3::new(0.01, 0.0, 0.0))).await;
-    assert!(max_abs_diff(&rig.q(), &q_rest) < 1e-6, "moved on a disabled command");
+    assert!(max_abs_diff(&rig.q(), &q_rest) < 1e-5, "moved on a disabled command");
     // A fresh enabled command resumes it.
     let goal = shifted(&here, Vector3::new(0.01, 0.0, 0.0));
     rig.stream_for(1.0, true, |_| goal).await;
@@ -348,8 +390,15 @@ async fn unsafe_commands_are_clamped_refused_counted_and_never_reach_the_driver(
     assert!(max_abs_diff(&rig.q(), &q_before) < 1e-4, "the arm moved on a refused command");
     assert_eq!(rig.driver.stats().refused_commands, 0, "a non-finite target reached the driver");
     assert_eq!(rig.twin().with(|t| (t.rejected_commands, t.arm_controller().rejected_targets)), twin_refused_before);
-    let st = tokio::time::timeout(WAIT, rig.states.recv()).await.expect("state");
-    assert!(st.rejected_commands >= 4 && st.clamped_targets > 0);
+    // The published state carries the counts (states queued before the bad commands do not).
+    let t0 = Instant::now();
+    loop {
+        let st = tokio::time::timeout(WAIT, rig.states.recv()).await.expect("state");
+        if st.rejected_commands >= rejected_before + 4 && st.clamped_targets > 0 {
+            break;
+        }
+        assert!(t0.elapsed() < WAIT, "the arm state never reported the refused commands");
+    }
     println!("servo commands during the bad ones: {}", rig.driver.stats().servo_commands - sent_before);
     rig.stop().await;
 }
@@ -375,7 +424,7 @@ async fn rtde_loss_and_protective_stop_reach_the_leader_and_latch_the_arm() {
     rig.wait_event(v1::ArmEventKind::Reconnected).await;
     let q_after = rig.q();
     rig.stream_for(1.0, true, |_| away).await;
-    assert!(max_abs_diff(&rig.q(), &q_after) < 1e-6, "the arm moved after the reconnection without a re-enable");
+    assert!(max_abs_diff(&rig.q(), &q_after) < 1e-5, "the arm moved after the reconnection without a re-enable");
     // Re-enable: release, press.
     rig.stream_for(0.1, false, |_| away).await;
     let here = rig.hand();

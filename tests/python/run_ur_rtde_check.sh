@@ -1,10 +1,21 @@
 #!/usr/bin/env bash
 # Starts the digital twin with its UR controller emulation on the standard ports of a
 # loopback address (`teleop run twin`) and runs the PyPI `ur-rtde` client against it.
-# Needs: python3 with ur-rtde (pip install ur-rtde) and a built `teleop` binary.
+# Needs: python3 (3.11: ur-rtde ships binary wheels for it) with the venv module, access to
+# PyPI the first time, and a built `teleop` binary. The script makes its own virtual
+# environment (UR_RTDE_VENV, default target/venv-ur-rtde) and installs ur_rtde_requirements.txt
+# into it; PYTHON=<interpreter that already has ur-rtde> skips that.
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/../.." && pwd)
-python=${PYTHON:-python3}
+if [ -z "${PYTHON:-}" ]; then
+  venv=${UR_RTDE_VENV:-$repo/target/venv-ur-rtde}
+  base=${BASE_PYTHON:-python3}
+  [ -x "$venv/bin/python" ] || "$base" -m venv "$venv"
+  "$venv/bin/pip" install --quiet --disable-pip-version-check -r "$repo/tests/python/ur_rtde_requirements.txt"
+  python=$venv/bin/python
+else
+  python=$PYTHON
+fi
 teleop=${TELEOP:-$repo/target/debug/teleop}
 address=${UR_ADDRESS:-127.0.0.61}
 cfg=$(mktemp --suffix=.toml)

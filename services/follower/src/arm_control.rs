@@ -103,9 +103,7 @@ impl ArmControlConfig {
                 && self.workspace_max_m[i].is_finite()
                 && self.workspace_min_m[i] < self.workspace_max_m[i])
             {
-                return Err(ArmControlError::Config(format!(
-                    "workspace box axis {i} is empty or not finite"
-                )));
+                return Err(ArmControlError::Config(format!("workspace box axis {i} is empty or not finite")));
             }
         }
         let positive = [
@@ -117,14 +115,10 @@ impl ArmControlConfig {
             self.max_command_age_ms,
         ];
         if positive.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-            return Err(ArmControlError::Config(
-                "limits and timeouts must be positive".into(),
-            ));
+            return Err(ArmControlError::Config("limits and timeouts must be positive".into()));
         }
         if self.stop_after_ms <= self.hold_after_ms {
-            return Err(ArmControlError::Config(
-                "stop_after_ms must exceed hold_after_ms".into(),
-            ));
+            return Err(ArmControlError::Config("stop_after_ms must exceed hold_after_ms".into()));
         }
         Ok(())
     }
@@ -147,10 +141,7 @@ impl ArmCounters {
     #[must_use]
     pub fn rejected(&self) -> u64 {
         let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        g(&self.rejected_invalid)
-            + g(&self.rejected_stale)
-            + g(&self.rejected_jump)
-            + g(&self.ik_failed)
+        g(&self.rejected_invalid) + g(&self.rejected_stale) + g(&self.rejected_jump) + g(&self.ik_failed)
     }
 }
 
@@ -217,24 +208,18 @@ pub struct ArmCore {
 
 impl std::fmt::Debug for ArmCore {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ArmCore")
-            .field("mode", &self.mode)
-            .finish_non_exhaustive()
+        f.debug_struct("ArmCore").field("mode", &self.mode).finish_non_exhaustive()
     }
 }
 
 impl ArmCore {
     pub fn new(cfg: ArmControlConfig, counters: Arc<ArmCounters>) -> Result<Self, ArmControlError> {
         cfg.validate()?;
-        let model =
-            Arc::new(Model::ur5_allegro().map_err(|e| ArmControlError::Kinematics(e.to_string()))?);
+        let model = Arc::new(Model::ur5_allegro().map_err(|e| ArmControlError::Kinematics(e.to_string()))?);
         let collision = Arc::new(CollisionModel::new(&model));
-        let ik_cfg = IkConfig {
-            max_joint_step_rad: cfg.max_joint_step_rad,
-            ..IkConfig::default()
-        };
-        let mut ik = ArmIk::new(model.clone(), collision, ik_cfg)
-            .map_err(|e| ArmControlError::Kinematics(e.to_string()))?;
+        let ik_cfg = IkConfig { max_joint_step_rad: cfg.max_joint_step_rad, ..IkConfig::default() };
+        let mut ik =
+            ArmIk::new(model.clone(), collision, ik_cfg).map_err(|e| ArmControlError::Kinematics(e.to_string()))?;
         ik.set_frozen_joints(&model.reference_configuration())
             .map_err(|e| ArmControlError::Kinematics(e.to_string()))?;
         Ok(Self {
@@ -288,22 +273,13 @@ impl ArmCore {
         let Some(h) = c.msg.header.as_ref() else {
             return self.reject(|k| &k.rejected_invalid, "command without header".into());
         };
-        let replayed = self
-            .last_seq
-            .as_ref()
-            .filter(|(src, seq)| *src == h.source_id && h.seq <= *seq)
-            .map(|(_, seq)| *seq);
+        let replayed =
+            self.last_seq.as_ref().filter(|(src, seq)| *src == h.source_id && h.seq <= *seq).map(|(_, seq)| *seq);
         if let Some(seq) = replayed {
-            return self.reject(
-                |k| &k.rejected_stale,
-                format!("stale command: seq {} after {seq}", h.seq),
-            );
+            return self.reject(|k| &k.rejected_stale, format!("stale command: seq {} after {seq}", h.seq));
         }
         if !c.age_s.is_finite() || c.age_s * 1e3 > self.cfg.max_command_age_ms {
-            return self.reject(
-                |k| &k.rejected_stale,
-                format!("stale command: {:.0} ms old", c.age_s * 1e3),
-            );
+            return self.reject(|k| &k.rejected_stale, format!("stale command: {:.0} ms old", c.age_s * 1e3));
         }
         let target = match c.msg.target_pose.as_ref().map(convert::to_isometry) {
             Some(Ok(t)) => t,
@@ -341,9 +317,7 @@ impl ArmCore {
             };
             if !c.msg.enable {
                 if let Latch::ReEnable { .. } = latch {
-                    self.latch = Some(Latch::ReEnable {
-                        seen_disabled: true,
-                    });
+                    self.latch = Some(Latch::ReEnable { seen_disabled: true });
                 }
             }
             if resume && !self.protective && self.streaming {
@@ -369,10 +343,13 @@ impl ArmCore {
     }
 
     fn latch_fault(&mut self, why: &str) {
+        // Before any command was accepted there is no stream that could restart the arm by
+        // itself: the first fresh enabled command is the operator's, as at start-up.
+        if self.cmd.is_none() {
+            return;
+        }
         if !matches!(self.latch, Some(Latch::ReEnable { .. })) {
-            self.latch = Some(Latch::ReEnable {
-                seen_disabled: false,
-            });
+            self.latch = Some(Latch::ReEnable { seen_disabled: false });
             tracing::info!(target: "arm", "latched until re-enabled: {why}");
         }
     }
@@ -387,17 +364,13 @@ impl ArmCore {
                 self.mode = v1::ArmMode::Disconnected;
                 self.event(K::Disconnected, reason.clone());
             }
-            DriverEvent::Reconnected => self.event(
-                K::Reconnected,
-                "driver reconnected; waiting for a re-enable".into(),
-            ),
+            DriverEvent::Reconnected => {
+                self.event(K::Reconnected, "driver reconnected; waiting for a re-enable".into())
+            }
             DriverEvent::ProtectiveStop => {
                 self.protective = true;
                 self.latch_fault("protective stop");
-                self.event(
-                    K::ProtectiveStop,
-                    "protective stop on the controller".into(),
-                );
+                self.event(K::ProtectiveStop, "protective stop on the controller".into());
             }
             DriverEvent::ProtectiveStopCleared => {
                 self.protective = false;
@@ -412,9 +385,7 @@ impl ArmCore {
                 self.streaming = false;
                 self.latch_fault("control program stopped");
             }
-            DriverEvent::Connected { .. }
-            | DriverEvent::ProgramReady
-            | DriverEvent::RobotNotRunning { .. } => {}
+            DriverEvent::Connected { .. } | DriverEvent::ProgramReady | DriverEvent::RobotNotRunning { .. } => {}
         }
     }
 
@@ -424,18 +395,11 @@ impl ArmCore {
         self.now_s = s.timestamp_s;
         if !ready || s.q_rad.iter().any(|v| !v.is_finite()) {
             self.streaming = false;
-            self.mode = if ready {
-                v1::ArmMode::Idle
-            } else {
-                v1::ArmMode::Disconnected
-            };
+            self.mode = if ready { v1::ArmMode::Idle } else { v1::ArmMode::Disconnected };
             if s.safety_mode == safety_mode::PROTECTIVE_STOP {
                 self.mode = v1::ArmMode::ProtectiveStop;
             }
-            return Tick {
-                servo: None,
-                mode: self.mode,
-            };
+            return Tick { servo: None, mode: self.mode };
         }
         if !self.streaming {
             // (Re)start from where the arm is, at rest.
@@ -445,52 +409,28 @@ impl ArmCore {
             self.goal = None;
             self.prev_goal = None;
         }
-        let age_s = self
-            .cmd
-            .as_ref()
-            .map_or(f64::INFINITY, |c| self.now_s - c.arrival_s);
+        let age_s = self.cmd.as_ref().map_or(f64::INFINITY, |c| self.now_s - c.arrival_s);
         let mode = if self.latch.is_some() {
-            if self.cmd.is_none() {
-                v1::ArmMode::Idle
-            } else {
-                v1::ArmMode::Stopped
-            }
+            if self.cmd.is_none() { v1::ArmMode::Idle } else { v1::ArmMode::Stopped }
         } else if age_s * 1e3 > self.cfg.stop_after_ms {
             self.latch = Some(Latch::Fresh);
             self.event(
                 v1::ArmEventKind::WatchdogStop,
-                format!(
-                    "no command for {:.0} ms (controller time {:.3} s): controlled stop",
-                    age_s * 1e3,
-                    self.now_s
-                ),
+                format!("no command for {:.0} ms (controller time {:.3} s): controlled stop", age_s * 1e3, self.now_s),
             );
             v1::ArmMode::Stopped
-        } else if age_s * 1e3 > self.cfg.hold_after_ms
-            || self.cmd.as_ref().is_some_and(|c| c.hold || !c.enable)
-        {
+        } else if age_s * 1e3 > self.cfg.hold_after_ms || self.cmd.as_ref().is_some_and(|c| c.hold || !c.enable) {
             v1::ArmMode::Holding
         } else {
             v1::ArmMode::Running
         };
-        if mode == v1::ArmMode::Holding
-            && self.mode == v1::ArmMode::Running
-            && age_s * 1e3 > self.cfg.hold_after_ms
-        {
+        if mode == v1::ArmMode::Holding && self.mode == v1::ArmMode::Running && age_s * 1e3 > self.cfg.hold_after_ms {
             self.event(
                 v1::ArmEventKind::WatchdogHold,
-                format!(
-                    "no command for {:.0} ms (controller time {:.3} s): holding",
-                    age_s * 1e3,
-                    self.now_s
-                ),
+                format!("no command for {:.0} ms (controller time {:.3} s): holding", age_s * 1e3, self.now_s),
             );
         }
-        self.mode = if self.protective {
-            v1::ArmMode::ProtectiveStop
-        } else {
-            mode
-        };
+        self.mode = if self.protective { v1::ArmMode::ProtectiveStop } else { mode };
         let mut stamp = 0;
         if mode == v1::ArmMode::Running {
             self.solve();
@@ -501,10 +441,7 @@ impl ArmCore {
         }
         let moving = self.limit(dt);
         let send = mode == v1::ArmMode::Running || moving;
-        Tick {
-            servo: send.then_some((self.out_q, stamp)),
-            mode: self.mode,
-        }
+        Tick { servo: send.then_some((self.out_q, stamp)), mode: self.mode }
     }
 
     fn solve(&mut self) {
@@ -518,31 +455,22 @@ impl ArmCore {
         match self.ik.solve(&target) {
             Ok(sol) => {
                 let reference = self.goal.unwrap_or(self.out_q);
-                let step = sol
-                    .q
-                    .iter()
-                    .zip(&reference)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0, f64::max);
+                let step = sol.q.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
                 if step > self.cfg.max_joint_step_rad {
                     let _ = self.ik.reset(&reference);
                     return self.reject(
                         |k| &k.rejected_jump,
-                        format!(
-                            "command {seq}: joint step {step:.3} rad above {:.3} rad",
-                            self.cfg.max_joint_step_rad
-                        ),
+                        format!("command {seq}: joint step {step:.3} rad above {:.3} rad", self.cfg.max_joint_step_rad),
                     );
                 }
                 self.prev_goal = self.goal.or(Some(self.out_q));
                 self.goal = Some(sol.q);
             }
-            Err(IkError::WouldJump {
-                joint,
-                step_rad,
-                limit_rad,
-            }) => {
-                self.reject(|k| &k.rejected_jump, format!("command {seq}: joint {joint} would jump {step_rad:.3} rad (bound {limit_rad} rad)"));
+            Err(IkError::WouldJump { joint, step_rad, limit_rad }) => {
+                self.reject(
+                    |k| &k.rejected_jump,
+                    format!("command {seq}: joint {joint} would jump {step_rad:.3} rad (bound {limit_rad} rad)"),
+                );
             }
             Err(IkError::Unreachable { .. }) => {
                 // The warm solve stays near the last solution; whether the target is out of
@@ -550,14 +478,15 @@ impl ArmCore {
                 let reference = self.goal.unwrap_or(self.out_q);
                 match self.ik.solve_cold(&target, &reference) {
                     Ok(sol) => {
-                        let step = sol
-                            .q
-                            .iter()
-                            .zip(&reference)
-                            .map(|(a, b)| (a - b).abs())
-                            .fold(0.0, f64::max);
+                        let step = sol.q.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
                         if step > self.cfg.max_joint_step_rad {
-                            self.reject(|k| &k.rejected_jump, format!("command {seq}: needs a joint jump of {step:.3} rad (bound {:.3} rad)", self.cfg.max_joint_step_rad));
+                            self.reject(
+                                |k| &k.rejected_jump,
+                                format!(
+                                    "command {seq}: needs a joint jump of {step:.3} rad (bound {:.3} rad)",
+                                    self.cfg.max_joint_step_rad
+                                ),
+                            );
                         } else if self.ik.reset(&sol.q).is_ok() {
                             self.prev_goal = self.goal.or(Some(self.out_q));
                             self.goal = Some(sol.q);
@@ -617,20 +546,14 @@ pub struct ArmControlService {
 
 impl std::fmt::Debug for ArmControlService {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ArmControlService")
-            .field("host", &self.config.driver.host)
-            .finish_non_exhaustive()
+        f.debug_struct("ArmControlService").field("host", &self.config.driver.host).finish_non_exhaustive()
     }
 }
 
 impl ArmControlService {
     pub fn new(config: ArmControlConfig) -> Result<Self, ArmControlError> {
         config.validate()?;
-        Ok(Self {
-            config,
-            counters: Arc::new(ArmCounters::default()),
-            driver_probe: None,
-        })
+        Ok(Self { config, counters: Arc::new(ArmCounters::default()), driver_probe: None })
     }
 
     #[must_use]
@@ -685,13 +608,9 @@ impl Service for ArmControlService {
         if let Some(tx) = self.driver_probe {
             let _ = tx.send(driver.clone());
         }
-        let mut events = driver
-            .take_events()
-            .ok_or_else(|| ArmControlError::Config("driver events taken".into()))?;
+        let mut events = driver.take_events().ok_or_else(|| ArmControlError::Config("driver events taken".into()))?;
         let mut states = driver.subscribe_state();
-        let commands = bus
-            .subscriber(&keys::ARM_COMMAND, SubscribeOptions::default().queue(256))
-            .await?;
+        let commands = bus.subscriber(&keys::ARM_COMMAND, SubscribeOptions::default().queue(256)).await?;
         let state_pub = bus.publisher(&keys::ARM_STATE, SERVICE).await?;
         let event_pub = bus.publisher(&keys::ARM_EVENTS, SERVICE).await?;
         let clock = bus.clock().clone();
@@ -729,11 +648,7 @@ impl Service for ArmControlService {
                 }
             }
             for (kind, detail) in core.drain_events() {
-                let mut e = v1::ArmEvent {
-                    header: None,
-                    kind: kind as i32,
-                    detail,
-                };
+                let mut e = v1::ArmEvent { header: None, kind: kind as i32, detail };
                 event_pub.put(&mut e).await?;
             }
         }

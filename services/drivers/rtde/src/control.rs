@@ -123,12 +123,8 @@ pub mod safety_status {
             m::PROTECTIVE_STOP => PROTECTIVE_STOPPED | STOPPED_DUE_TO_SAFETY,
             m::RECOVERY => RECOVERY_MODE,
             m::SAFEGUARD_STOP => SAFEGUARD_STOPPED | STOPPED_DUE_TO_SAFETY,
-            m::SYSTEM_EMERGENCY_STOP => {
-                SYSTEM_EMERGENCY_STOPPED | EMERGENCY_STOPPED | STOPPED_DUE_TO_SAFETY
-            }
-            m::ROBOT_EMERGENCY_STOP => {
-                ROBOT_EMERGENCY_STOPPED | EMERGENCY_STOPPED | STOPPED_DUE_TO_SAFETY
-            }
+            m::SYSTEM_EMERGENCY_STOP => SYSTEM_EMERGENCY_STOPPED | EMERGENCY_STOPPED | STOPPED_DUE_TO_SAFETY,
+            m::ROBOT_EMERGENCY_STOP => ROBOT_EMERGENCY_STOPPED | EMERGENCY_STOPPED | STOPPED_DUE_TO_SAFETY,
             m::VIOLATION => VIOLATION | STOPPED_DUE_TO_SAFETY,
             m::FAULT => FAULT | STOPPED_DUE_TO_SAFETY,
             _ => 0,
@@ -153,25 +149,7 @@ pub mod cmd {
     /// Commands taken every cycle without the done handshake.
     #[must_use]
     pub fn is_streaming(code: i32) -> bool {
-        matches!(
-            code,
-            SPEEDJ
-                | SPEEDL
-                | SERVOJ
-                | SERVOL
-                | 6
-                | 25
-                | 26
-                | 27
-                | 38
-                | 58
-                | 66
-                | 67
-                | 68
-                | 69
-                | 70
-                | 71
-        )
+        matches!(code, SPEEDJ | SPEEDL | SERVOJ | SERVOL | 6 | 25 | 26 | 27 | 38 | 58 | 66 | 67 | 68 | 69 | 70 | 71)
     }
 }
 

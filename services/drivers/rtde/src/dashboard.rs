@@ -100,10 +100,7 @@ pub fn safetymode_reply(mode: i32) -> String {
 /// "URSoftware 3.15.7.106331 (…)".
 #[must_use]
 pub fn polyscope_reply(version: (u32, u32, u32, u32)) -> String {
-    format!(
-        "URSoftware {}.{}.{}.{} (Jan 01 2023)",
-        version.0, version.1, version.2, version.3
-    )
+    format!("URSoftware {}.{}.{}.{} (Jan 01 2023)", version.0, version.1, version.2, version.3)
 }
 
 /// The robot mode of a `robotmode` reply.
@@ -129,12 +126,9 @@ pub fn parse_polyscope_version(reply: &str) -> Result<(u32, u32, u32, u32), Rtde
     for word in reply.split_whitespace() {
         let parts: Vec<&str> = word.split('.').collect();
         if parts.len() == 4 {
-            if let (Ok(a), Ok(b), Ok(c), Ok(d)) = (
-                parts[0].parse(),
-                parts[1].parse(),
-                parts[2].parse(),
-                parts[3].parse(),
-            ) {
+            if let (Ok(a), Ok(b), Ok(c), Ok(d)) =
+                (parts[0].parse(), parts[1].parse(), parts[2].parse(), parts[3].parse())
+            {
                 return Ok((a, b, c, d));
             }
         }
@@ -148,40 +142,19 @@ mod tests {
 
     #[test]
     fn commands_parse() {
-        assert_eq!(
-            Command::parse("PolyscopeVersion\n"),
-            Command::PolyscopeVersion
-        );
-        assert_eq!(
-            Command::parse("unlock protective stop"),
-            Command::UnlockProtectiveStop
-        );
-        assert_eq!(
-            Command::parse("load /programs/a.urp"),
-            Command::Load("/programs/a.urp".into())
-        );
+        assert_eq!(Command::parse("PolyscopeVersion\n"), Command::PolyscopeVersion);
+        assert_eq!(Command::parse("unlock protective stop"), Command::UnlockProtectiveStop);
+        assert_eq!(Command::parse("load /programs/a.urp"), Command::Load("/programs/a.urp".into()));
         assert_eq!(Command::parse("dance"), Command::Unknown("dance".into()));
         assert_eq!(Command::parse(""), Command::Unknown(String::new()));
     }
 
     #[test]
     fn replies_round_trip() {
-        assert_eq!(
-            parse_robotmode(&robotmode_reply(robot_mode::RUNNING)),
-            Ok(robot_mode::RUNNING)
-        );
-        assert_eq!(
-            parse_robotmode(&robotmode_reply(robot_mode::NO_CONTROLLER)),
-            Ok(robot_mode::NO_CONTROLLER)
-        );
-        assert_eq!(
-            parse_safetymode(&safetymode_reply(safety_mode::PROTECTIVE_STOP)),
-            Ok(safety_mode::PROTECTIVE_STOP)
-        );
-        assert_eq!(
-            parse_polyscope_version(&polyscope_reply((3, 15, 7, 106_331))),
-            Ok((3, 15, 7, 106_331))
-        );
+        assert_eq!(parse_robotmode(&robotmode_reply(robot_mode::RUNNING)), Ok(robot_mode::RUNNING));
+        assert_eq!(parse_robotmode(&robotmode_reply(robot_mode::NO_CONTROLLER)), Ok(robot_mode::NO_CONTROLLER));
+        assert_eq!(parse_safetymode(&safetymode_reply(safety_mode::PROTECTIVE_STOP)), Ok(safety_mode::PROTECTIVE_STOP));
+        assert_eq!(parse_polyscope_version(&polyscope_reply((3, 15, 7, 106_331))), Ok((3, 15, 7, 106_331)));
         assert!(parse_robotmode("Robotmode: FLYING").is_err());
         assert!(parse_polyscope_version("URSoftware x.y").is_err());
     }

@@ -155,18 +155,10 @@ impl Value {
             Self::Uint64(v) => out.extend_from_slice(&v.to_be_bytes()),
             Self::Int32(v) => out.extend_from_slice(&v.to_be_bytes()),
             Self::Double(v) => out.extend_from_slice(&v.to_be_bytes()),
-            Self::Vector3d(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
-            Self::Vector6d(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
-            Self::Vector6Int32(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
-            Self::Vector6Uint32(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
+            Self::Vector3d(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
+            Self::Vector6d(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
+            Self::Vector6Int32(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
+            Self::Vector6Uint32(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
         }
     }
 

@@ -11,11 +11,7 @@ pub enum RtdeError {
     #[error("unknown package type 0x{kind:02x}")]
     UnknownType { kind: u8 },
     #[error("package '{kind}' truncated: needs {needed} bytes, has {got}")]
-    Truncated {
-        kind: char,
-        needed: usize,
-        got: usize,
-    },
+    Truncated { kind: char, needed: usize, got: usize },
     #[error("package '{kind}' has {extra} unexpected trailing bytes")]
     TrailingBytes { kind: char, extra: usize },
     #[error("package '{kind}' text is not UTF-8")]
@@ -25,10 +21,7 @@ pub enum RtdeError {
     #[error("unknown data type name '{0}'")]
     UnknownDataType(String),
     #[error("value {got} does not match the recipe's type {want}")]
-    TypeMismatch {
-        want: &'static str,
-        got: &'static str,
-    },
+    TypeMismatch { want: &'static str, got: &'static str },
     #[error("data package for recipe {got}, expected recipe {want}")]
     WrongRecipe { want: u8, got: u8 },
     #[error("data package has {got} values, recipe has {want}")]

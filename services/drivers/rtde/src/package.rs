@@ -143,10 +143,7 @@ fn finish(out: &mut Vec<u8>, start: usize) -> Result<(), RtdeError> {
     let size = out.len() - start;
     let Ok(size16) = u16::try_from(size) else {
         out.truncate(start);
-        return Err(RtdeError::TooLarge {
-            size,
-            limit: MAX_PACKAGE_LEN,
-        });
+        return Err(RtdeError::TooLarge { size, limit: MAX_PACKAGE_LEN });
     };
     out[start..start + 2].copy_from_slice(&size16.to_be_bytes());
     Ok(())
@@ -168,19 +165,11 @@ struct Reader<'a> {
 
 impl<'a> Reader<'a> {
     fn new(kind: PackageType, b: &'a [u8]) -> Self {
-        Self {
-            kind: kind.as_char(),
-            b,
-            at: 0,
-        }
+        Self { kind: kind.as_char(), b, at: 0 }
     }
     fn take(&mut self, n: usize) -> Result<&'a [u8], RtdeError> {
         if self.b.len() - self.at < n {
-            return Err(RtdeError::Truncated {
-                kind: self.kind,
-                needed: self.at + n,
-                got: self.b.len(),
-            });
+            return Err(RtdeError::Truncated { kind: self.kind, needed: self.at + n, got: self.b.len() });
         }
         let s = &self.b[self.at..self.at + n];
         self.at += n;
@@ -222,10 +211,7 @@ impl<'a> Reader<'a> {
         if self.at == self.b.len() {
             Ok(())
         } else {
-            Err(RtdeError::TrailingBytes {
-                kind: self.kind,
-                extra: self.b.len() - self.at,
-            })
+            Err(RtdeError::TrailingBytes { kind: self.kind, extra: self.b.len() - self.at })
         }
     }
 }
@@ -234,11 +220,7 @@ impl<'a> Reader<'a> {
 /// around names are accepted.
 #[must_use]
 pub fn split_names(text: &str) -> Vec<String> {
-    text.split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(str::to_owned)
-        .collect()
+    text.split(',').map(str::trim).filter(|s| !s.is_empty()).map(str::to_owned).collect()
 }
 
 impl ClientPackage {
@@ -251,20 +233,13 @@ impl ClientPackage {
                 out.extend_from_slice(&v.to_be_bytes());
             }
             Self::GetUrControlVersion => start = begin(out, PackageType::GetUrControlVersion),
-            Self::TextMessage {
-                level,
-                message,
-                source,
-            } => {
+            Self::TextMessage { level, message, source } => {
                 start = begin(out, PackageType::TextMessage);
                 push_text8(out, message)?;
                 push_text8(out, source)?;
                 out.push(*level as u8);
             }
-            Self::SetupOutputs {
-                frequency_hz,
-                names,
-            } => {
+            Self::SetupOutputs { frequency_hz, names } => {
                 start = begin(out, PackageType::SetupOutputs);
                 out.extend_from_slice(&frequency_hz.to_be_bytes());
                 out.extend_from_slice(names.join(",").as_bytes());
@@ -295,30 +270,18 @@ impl ClientPackage {
                 let message = r.text8()?;
                 let source = r.text8()?;
                 let level = TextLevel::from_byte(r.u8()?);
-                Self::TextMessage {
-                    level,
-                    message,
-                    source,
-                }
+                Self::TextMessage { level, message, source }
             }
             PackageType::SetupOutputs => {
                 let frequency_hz = r.f64()?;
-                Self::SetupOutputs {
-                    frequency_hz,
-                    names: split_names(&r.rest_text()?),
-                }
+                Self::SetupOutputs { frequency_hz, names: split_names(&r.rest_text()?) }
             }
-            PackageType::SetupInputs => Self::SetupInputs {
-                names: split_names(&r.rest_text()?),
-            },
+            PackageType::SetupInputs => Self::SetupInputs { names: split_names(&r.rest_text()?) },
             PackageType::Start => Self::Start,
             PackageType::Pause => Self::Pause,
             PackageType::DataPackage => {
                 let recipe_id = r.u8()?;
-                Self::Data {
-                    recipe_id,
-                    payload: r.rest(),
-                }
+                Self::Data { recipe_id, payload: r.rest() }
             }
         };
         r.end()?;
@@ -334,22 +297,13 @@ impl ServerPackage {
                 start = begin(out, PackageType::RequestProtocolVersion);
                 out.push(u8::from(*ok));
             }
-            Self::UrControlVersion {
-                major,
-                minor,
-                bugfix,
-                build,
-            } => {
+            Self::UrControlVersion { major, minor, bugfix, build } => {
                 start = begin(out, PackageType::GetUrControlVersion);
                 for v in [major, minor, bugfix, build] {
                     out.extend_from_slice(&v.to_be_bytes());
                 }
             }
-            Self::TextMessage {
-                level,
-                message,
-                source,
-            } => {
+            Self::TextMessage { level, message, source } => {
                 start = begin(out, PackageType::TextMessage);
                 push_text8(out, message)?;
                 push_text8(out, source)?;
@@ -388,44 +342,28 @@ impl ServerPackage {
         let mut r = Reader::new(kind, &frame.payload);
         let p = match kind {
             PackageType::RequestProtocolVersion => Self::ProtocolVersionAccepted(r.u8()? != 0),
-            PackageType::GetUrControlVersion => Self::UrControlVersion {
-                major: r.u32()?,
-                minor: r.u32()?,
-                bugfix: r.u32()?,
-                build: r.u32()?,
-            },
+            PackageType::GetUrControlVersion => {
+                Self::UrControlVersion { major: r.u32()?, minor: r.u32()?, bugfix: r.u32()?, build: r.u32()? }
+            }
             PackageType::TextMessage => {
                 let message = r.text8()?;
                 let source = r.text8()?;
                 let level = TextLevel::from_byte(r.u8()?);
-                Self::TextMessage {
-                    level,
-                    message,
-                    source,
-                }
+                Self::TextMessage { level, message, source }
             }
             PackageType::SetupOutputs => {
                 let recipe_id = r.u8()?;
-                Self::SetupOutputsReply {
-                    recipe_id,
-                    types: split_names(&r.rest_text()?),
-                }
+                Self::SetupOutputsReply { recipe_id, types: split_names(&r.rest_text()?) }
             }
             PackageType::SetupInputs => {
                 let recipe_id = r.u8()?;
-                Self::SetupInputsReply {
-                    recipe_id,
-                    types: split_names(&r.rest_text()?),
-                }
+                Self::SetupInputsReply { recipe_id, types: split_names(&r.rest_text()?) }
             }
             PackageType::Start => Self::StartAccepted(r.u8()? != 0),
             PackageType::Pause => Self::PauseAccepted(r.u8()? != 0),
             PackageType::DataPackage => {
                 let recipe_id = r.u8()?;
-                Self::Data {
-                    recipe_id,
-                    payload: r.rest(),
-                }
+                Self::Data { recipe_id, payload: r.rest() }
             }
         };
         r.end()?;
@@ -458,12 +396,7 @@ impl FrameDecoder {
     /// `limit` is the largest package accepted (header included), at most 65535.
     #[must_use]
     pub fn new(limit: usize) -> Self {
-        Self {
-            buf: Vec::with_capacity(4096),
-            start: 0,
-            limit: limit.clamp(HEADER_LEN, MAX_PACKAGE_LEN),
-            skipping: 0,
-        }
+        Self { buf: Vec::with_capacity(4096), start: 0, limit: limit.clamp(HEADER_LEN, MAX_PACKAGE_LEN), skipping: 0 }
     }
 
     pub fn push(&mut self, bytes: &[u8]) {
@@ -499,31 +432,19 @@ impl FrameDecoder {
         }
         let size = usize::from(u16::from_be_bytes([avail[0], avail[1]]));
         if size < HEADER_LEN {
-            return Err(DecodeError {
-                error: RtdeError::SizeTooSmall { size },
-                fatal: true,
-            });
+            return Err(DecodeError { error: RtdeError::SizeTooSmall { size }, fatal: true });
         }
         if size > self.limit {
             self.skipping = size;
             let n = self.skipping.min(self.pending());
             self.start += n;
             self.skipping -= n;
-            return Err(DecodeError {
-                error: RtdeError::TooLarge {
-                    size,
-                    limit: self.limit,
-                },
-                fatal: false,
-            });
+            return Err(DecodeError { error: RtdeError::TooLarge { size, limit: self.limit }, fatal: false });
         }
         if avail.len() < size {
             return Ok(None);
         }
-        let frame = Frame {
-            kind: avail[2],
-            payload: avail[HEADER_LEN..size].to_vec(),
-        };
+        let frame = Frame { kind: avail[2], payload: avail[HEADER_LEN..size].to_vec() };
         self.start += size;
         Ok(Some(frame))
     }
@@ -542,14 +463,10 @@ mod tests {
     #[test]
     fn protocol_version_bytes_match_the_guide() {
         let mut out = Vec::new();
-        ClientPackage::RequestProtocolVersion(2)
-            .encode(&mut out)
-            .expect("encodes");
+        ClientPackage::RequestProtocolVersion(2).encode(&mut out).expect("encodes");
         assert_eq!(out, [0x00, 0x05, 0x56, 0x00, 0x02]);
         let mut out = Vec::new();
-        ServerPackage::ProtocolVersionAccepted(true)
-            .encode(&mut out)
-            .expect("encodes");
+        ServerPackage::ProtocolVersionAccepted(true).encode(&mut out).expect("encodes");
         assert_eq!(out, [0x00, 0x04, 0x56, 0x01]);
         assert_eq!(
             ClientPackage::decode(&frame(&[0x00, 0x05, 0x56, 0x00, 0x02])),
@@ -562,24 +479,12 @@ mod tests {
         let client = [
             ClientPackage::RequestProtocolVersion(2),
             ClientPackage::GetUrControlVersion,
-            ClientPackage::TextMessage {
-                level: TextLevel::Warning,
-                message: "hi".into(),
-                source: "me".into(),
-            },
-            ClientPackage::SetupOutputs {
-                frequency_hz: 125.0,
-                names: vec!["timestamp".into(), "actual_q".into()],
-            },
-            ClientPackage::SetupInputs {
-                names: vec!["input_int_register_24".into()],
-            },
+            ClientPackage::TextMessage { level: TextLevel::Warning, message: "hi".into(), source: "me".into() },
+            ClientPackage::SetupOutputs { frequency_hz: 125.0, names: vec!["timestamp".into(), "actual_q".into()] },
+            ClientPackage::SetupInputs { names: vec!["input_int_register_24".into()] },
             ClientPackage::Start,
             ClientPackage::Pause,
-            ClientPackage::Data {
-                recipe_id: 3,
-                payload: vec![0, 0, 0, 11],
-            },
+            ClientPackage::Data { recipe_id: 3, payload: vec![0, 0, 0, 11] },
         ];
         for p in client {
             let mut out = Vec::new();
@@ -588,31 +493,13 @@ mod tests {
         }
         let server = [
             ServerPackage::ProtocolVersionAccepted(false),
-            ServerPackage::UrControlVersion {
-                major: 3,
-                minor: 15,
-                bugfix: 7,
-                build: 106_331,
-            },
-            ServerPackage::TextMessage {
-                level: TextLevel::Error,
-                message: "bad".into(),
-                source: "RTDE".into(),
-            },
-            ServerPackage::SetupOutputsReply {
-                recipe_id: 1,
-                types: vec!["DOUBLE".into(), "VECTOR6D".into()],
-            },
-            ServerPackage::SetupInputsReply {
-                recipe_id: 0,
-                types: vec!["IN_USE".into()],
-            },
+            ServerPackage::UrControlVersion { major: 3, minor: 15, bugfix: 7, build: 106_331 },
+            ServerPackage::TextMessage { level: TextLevel::Error, message: "bad".into(), source: "RTDE".into() },
+            ServerPackage::SetupOutputsReply { recipe_id: 1, types: vec!["DOUBLE".into(), "VECTOR6D".into()] },
+            ServerPackage::SetupInputsReply { recipe_id: 0, types: vec!["IN_USE".into()] },
             ServerPackage::StartAccepted(true),
             ServerPackage::PauseAccepted(true),
-            ServerPackage::Data {
-                recipe_id: 1,
-                payload: vec![1, 2, 3],
-            },
+            ServerPackage::Data { recipe_id: 1, payload: vec![1, 2, 3] },
         ];
         for p in server {
             let mut out = Vec::new();
@@ -627,9 +514,7 @@ mod tests {
         out.extend_from_slice(b"input_int_register_0,input_double_register_0,");
         let n = out.len() as u16;
         out[..2].copy_from_slice(&n.to_be_bytes());
-        let ClientPackage::SetupInputs { names } =
-            ClientPackage::decode(&frame(&out)).expect("decodes")
-        else {
+        let ClientPackage::SetupInputs { names } = ClientPackage::decode(&frame(&out)).expect("decodes") else {
             panic!("wrong package")
         };
         assert_eq!(names, ["input_int_register_0", "input_double_register_0"]);
@@ -639,12 +524,9 @@ mod tests {
     fn byte_by_byte_feeding_yields_the_same_frames() {
         let mut bytes = Vec::new();
         ClientPackage::Start.encode(&mut bytes).expect("encodes");
-        ClientPackage::SetupOutputs {
-            frequency_hz: 500.0,
-            names: vec!["actual_q".into()],
-        }
-        .encode(&mut bytes)
-        .expect("encodes");
+        ClientPackage::SetupOutputs { frequency_hz: 500.0, names: vec!["actual_q".into()] }
+            .encode(&mut bytes)
+            .expect("encodes");
         let mut d = FrameDecoder::new(1024);
         let mut frames = Vec::new();
         for b in &bytes {
@@ -661,46 +543,28 @@ mod tests {
     fn malformed_input_gives_typed_errors() {
         // Truncated payloads.
         assert!(matches!(
-            ClientPackage::decode(&Frame {
-                kind: b'V',
-                payload: vec![0]
-            }),
+            ClientPackage::decode(&Frame { kind: b'V', payload: vec![0] }),
             Err(RtdeError::Truncated { .. })
         ));
         assert!(matches!(
-            ServerPackage::decode(&Frame {
-                kind: b'v',
-                payload: vec![0; 10]
-            }),
+            ServerPackage::decode(&Frame { kind: b'v', payload: vec![0; 10] }),
             Err(RtdeError::Truncated { .. })
         ));
         assert!(matches!(
-            ClientPackage::decode(&Frame {
-                kind: b'M',
-                payload: vec![9, b'a']
-            }),
+            ClientPackage::decode(&Frame { kind: b'M', payload: vec![9, b'a'] }),
             Err(RtdeError::Truncated { .. })
         ));
         // Trailing bytes, unknown type, bad UTF-8.
         assert!(matches!(
-            ClientPackage::decode(&Frame {
-                kind: b'S',
-                payload: vec![1]
-            }),
+            ClientPackage::decode(&Frame { kind: b'S', payload: vec![1] }),
             Err(RtdeError::TrailingBytes { .. })
         ));
         assert!(matches!(
-            ClientPackage::decode(&Frame {
-                kind: b'Z',
-                payload: vec![]
-            }),
+            ClientPackage::decode(&Frame { kind: b'Z', payload: vec![] }),
             Err(RtdeError::UnknownType { kind: b'Z' })
         ));
         assert!(matches!(
-            ClientPackage::decode(&Frame {
-                kind: b'I',
-                payload: vec![0xff, 0xfe]
-            }),
+            ClientPackage::decode(&Frame { kind: b'I', payload: vec![0xff, 0xfe] }),
             Err(RtdeError::NotUtf8 { .. })
         ));
         // A size below the header is fatal; an oversized frame is skipped and the next one read.
@@ -711,11 +575,7 @@ mod tests {
         let mut big = vec![0u8; 100];
         big[..3].copy_from_slice(&[0, 100, b'U']);
         d.push(&big[..50]);
-        assert!(
-            d.next_frame().is_err_and(
-                |e| !e.fatal && matches!(e.error, RtdeError::TooLarge { size: 100, .. })
-            )
-        );
+        assert!(d.next_frame().is_err_and(|e| !e.fatal && matches!(e.error, RtdeError::TooLarge { size: 100, .. })));
         d.push(&big[50..]);
         let mut start = Vec::new();
         ClientPackage::Start.encode(&mut start).expect("encodes");
@@ -724,13 +584,9 @@ mod tests {
         // A text longer than a u8 length cannot be encoded.
         let long = "x".repeat(300);
         assert!(
-            ClientPackage::TextMessage {
-                level: TextLevel::Info,
-                message: long,
-                source: String::new()
-            }
-            .encode(&mut Vec::new())
-            .is_err()
+            ClientPackage::TextMessage { level: TextLevel::Info, message: long, source: String::new() }
+                .encode(&mut Vec::new())
+                .is_err()
         );
     }
 }

@@ -129,18 +129,11 @@ impl Register {
             } else {
                 return None;
             };
-        if rest.is_empty()
-            || !rest.bytes().all(|b| b.is_ascii_digit())
-            || (rest.len() > 1 && rest.starts_with('0'))
-        {
+        if rest.is_empty() || !rest.bytes().all(|b| b.is_ascii_digit()) || (rest.len() > 1 && rest.starts_with('0')) {
             return None;
         }
         let n: usize = rest.parse().ok()?;
-        let ok = if bits {
-            (64..128).contains(&n)
-        } else {
-            n < REGISTER_COUNT
-        };
+        let ok = if bits { (64..128).contains(&n) } else { n < REGISTER_COUNT };
         ok.then(|| ctor(n))
     }
 
@@ -155,10 +148,7 @@ impl Register {
 
     #[must_use]
     pub fn is_input(self) -> bool {
-        matches!(
-            self,
-            Self::InputInt(_) | Self::InputDouble(_) | Self::InputBit(_)
-        )
+        matches!(self, Self::InputInt(_) | Self::InputDouble(_) | Self::InputBit(_))
     }
 }
 
@@ -207,10 +197,7 @@ mod tests {
         assert_eq!(output_type("actual_q"), Some(DataType::Vector6d));
         assert_eq!(output_type("runtime_state"), Some(DataType::Uint32));
         assert_eq!(output_type("output_int_register_47"), Some(DataType::Int32));
-        assert_eq!(
-            output_type("input_double_register_3"),
-            Some(DataType::Double)
-        );
+        assert_eq!(output_type("input_double_register_3"), Some(DataType::Double));
         assert_eq!(output_type("output_int_register_48"), None);
         assert_eq!(output_type("output_int_register_07"), None);
         assert_eq!(output_type("actual_qq"), None);
@@ -218,10 +205,7 @@ mod tests {
         assert_eq!(input_type("input_bit_register_64"), Some(DataType::Bool));
         assert_eq!(input_type("input_bit_register_63"), None);
         assert_eq!(input_type("output_int_register_0"), None);
-        assert_eq!(
-            input_type("external_force_torque"),
-            Some(DataType::Vector6d)
-        );
+        assert_eq!(input_type("external_force_torque"), Some(DataType::Vector6d));
         assert_eq!(input_type("actual_q"), None);
     }
 }

@@ -13,13 +13,7 @@ pub struct ServoParams {
 
 impl Default for ServoParams {
     fn default() -> Self {
-        Self {
-            velocity_rad_s: 0.5,
-            acceleration_rad_s2: 0.5,
-            time_s: 0.0,
-            lookahead_s: 0.1,
-            gain: 300.0,
-        }
+        Self { velocity_rad_s: 0.5, acceleration_rad_s2: 0.5, time_s: 0.0, lookahead_s: 0.1, gain: 300.0 }
     }
 }
 

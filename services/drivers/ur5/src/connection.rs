@@ -96,17 +96,10 @@ impl Session {
     pub(crate) fn open(cfg: &Ur5DriverConfig) -> Result<Self, DriverError> {
         let addr = resolve(&cfg.host, cfg.rtde_port)?;
         let timeout = Duration::from_millis(cfg.connect_timeout_ms.max(1));
-        let stream = TcpStream::connect_timeout(&addr, timeout)
-            .map_err(DriverError::io("connecting to RTDE"))?;
-        stream
-            .set_nodelay(true)
-            .map_err(DriverError::io("RTDE socket"))?;
-        stream
-            .set_read_timeout(Some(Duration::from_millis(20)))
-            .map_err(DriverError::io("RTDE socket"))?;
-        stream
-            .set_write_timeout(Some(Duration::from_millis(200)))
-            .map_err(DriverError::io("RTDE socket"))?;
+        let stream = TcpStream::connect_timeout(&addr, timeout).map_err(DriverError::io("connecting to RTDE"))?;
+        stream.set_nodelay(true).map_err(DriverError::io("RTDE socket"))?;
+        stream.set_read_timeout(Some(Duration::from_millis(20))).map_err(DriverError::io("RTDE socket"))?;
+        stream.set_write_timeout(Some(Duration::from_millis(200))).map_err(DriverError::io("RTDE socket"))?;
         let placeholder = Recipe::new(0, vec!["x".into()], vec![teleop_rtde::DataType::Int32])?;
         let mut s = Self {
             stream,
@@ -136,9 +129,7 @@ impl Session {
     ) -> Result<ServerPackage, DriverError> {
         self.out.clear();
         p.encode(&mut self.out)?;
-        self.stream
-            .write_all(&self.out)
-            .map_err(DriverError::io("RTDE write"))?;
+        self.stream.write_all(&self.out).map_err(DriverError::io("RTDE write"))?;
         let deadline = Instant::now() + timeout;
         let want = match p {
             ClientPackage::RequestProtocolVersion(_) => b'V',
@@ -154,9 +145,7 @@ impl Session {
                 if frame.kind == want {
                     return Ok(ServerPackage::decode(&frame)?);
                 }
-                if let Ok(ServerPackage::TextMessage { message, .. }) =
-                    ServerPackage::decode(&frame)
-                {
+                if let Ok(ServerPackage::TextMessage { message, .. }) = ServerPackage::decode(&frame) {
                     tracing::info!(target: "ur5", "controller: {message}");
                 }
             } else {
@@ -183,36 +172,17 @@ impl Session {
             match self.stream.read(&mut self.buf) {
                 Ok(0) => return Err(DriverError::Closed),
                 Ok(n) => self.decoder.push(&self.buf[..n]),
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
-                    ) => {}
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => {}
                 Err(e) => {
-                    return Err(DriverError::Io {
-                        what: "RTDE read",
-                        source: e,
-                    });
+                    return Err(DriverError::Io { what: "RTDE read", source: e });
                 }
             }
         }
     }
 
-    fn setup_inputs(
-        &mut self,
-        names: Vec<String>,
-        timeout: Duration,
-    ) -> Result<Recipe, DriverError> {
-        match self.request(
-            &ClientPackage::SetupInputs {
-                names: names.clone(),
-            },
-            "input setup",
-            timeout,
-        )? {
-            ServerPackage::SetupInputsReply { recipe_id, types } => {
-                Ok(Recipe::from_reply(&names, recipe_id, &types)?)
-            }
+    fn setup_inputs(&mut self, names: Vec<String>, timeout: Duration) -> Result<Recipe, DriverError> {
+        match self.request(&ClientPackage::SetupInputs { names: names.clone() }, "input setup", timeout)? {
+            ServerPackage::SetupInputsReply { recipe_id, types } => Ok(Recipe::from_reply(&names, recipe_id, &types)?),
             _ => Err(DriverError::Timeout("input setup")),
         }
     }
@@ -226,69 +196,39 @@ impl Session {
             ServerPackage::ProtocolVersionAccepted(true) => {}
             _ => return Err(DriverError::VersionRefused(teleop_rtde::PROTOCOL_VERSION)),
         }
-        if let ServerPackage::UrControlVersion {
-            major,
-            minor,
-            bugfix,
-            build,
-        } = self.request(
-            &ClientPackage::GetUrControlVersion,
-            "controller version",
-            timeout,
-        )? {
+        if let ServerPackage::UrControlVersion { major, minor, bugfix, build } =
+            self.request(&ClientPackage::GetUrControlVersion, "controller version", timeout)?
+        {
             self.version = (major, minor, bugfix, build);
         }
         let controller_hz = if self.version.0 > 3 { 500.0 } else { 125.0 };
-        self.frequency_hz = if cfg.frequency_hz > 0.0 {
-            cfg.frequency_hz.min(controller_hz)
-        } else {
-            controller_hz
-        };
+        self.frequency_hz = if cfg.frequency_hz > 0.0 { cfg.frequency_hz.min(controller_hz) } else { controller_hz };
         let mut names: Vec<String> = OUTPUTS.iter().map(|s| (*s).to_owned()).collect();
         names.push(output_int(REGISTER_OFFSET));
         self.output = match self.request(
-            &ClientPackage::SetupOutputs {
-                frequency_hz: self.frequency_hz,
-                names: names.clone(),
-            },
+            &ClientPackage::SetupOutputs { frequency_hz: self.frequency_hz, names: names.clone() },
             "output setup",
             timeout,
         )? {
-            ServerPackage::SetupOutputsReply { recipe_id, types } => {
-                Recipe::from_reply(&names, recipe_id, &types)?
-            }
+            ServerPackage::SetupOutputsReply { recipe_id, types } => Recipe::from_reply(&names, recipe_id, &types)?,
             _ => return Err(DriverError::Timeout("output setup")),
         };
         let o = REGISTER_OFFSET;
         let doubles = |n: usize| (0..n).map(move |i| input_double(o + i));
-        self.servo = self.setup_inputs(
-            std::iter::once(input_int(o)).chain(doubles(11)).collect(),
-            timeout,
-        )?;
-        self.speed = self.setup_inputs(
-            std::iter::once(input_int(o)).chain(doubles(8)).collect(),
-            timeout,
-        )?;
-        self.simple = self.setup_inputs(
-            vec![input_int(o), input_double(o), input_int(o + 1)],
-            timeout,
-        )?;
+        self.servo = self.setup_inputs(std::iter::once(input_int(o)).chain(doubles(11)).collect(), timeout)?;
+        self.speed = self.setup_inputs(std::iter::once(input_int(o)).chain(doubles(8)).collect(), timeout)?;
+        self.simple = self.setup_inputs(vec![input_int(o), input_double(o), input_int(o + 1)], timeout)?;
         self.none = self.setup_inputs(vec![input_int(o)], timeout)?;
         match self.request(&ClientPackage::Start, "start", timeout)? {
             ServerPackage::StartAccepted(true) => Ok(()),
-            _ => Err(DriverError::NotReady(
-                "the controller refused to start the data exchange".into(),
-            )),
+            _ => Err(DriverError::NotReady("the controller refused to start the data exchange".into())),
         }
     }
 
     /// The writing half (a second handle on the same socket).
     pub(crate) fn writer(&self) -> Result<CommandWriter, DriverError> {
         Ok(CommandWriter {
-            stream: self
-                .stream
-                .try_clone()
-                .map_err(DriverError::io("RTDE socket"))?,
+            stream: self.stream.try_clone().map_err(DriverError::io("RTDE socket"))?,
             servo: self.servo.clone(),
             speed: self.speed.clone(),
             simple: self.simple.clone(),
@@ -322,13 +262,7 @@ impl CommandWriter {
                 self.values.push(Value::Int32(cmd::SERVOJ));
                 self.values.extend(q.iter().map(|v| Value::Double(*v)));
                 let t = if servo.time_s > 0.0 { servo.time_s } else { dt };
-                for v in [
-                    servo.velocity_rad_s,
-                    servo.acceleration_rad_s2,
-                    t,
-                    servo.lookahead_s,
-                    servo.gain,
-                ] {
+                for v in [servo.velocity_rad_s, servo.acceleration_rad_s2, t, servo.lookahead_s, servo.gain] {
                     self.values.push(Value::Double(v));
                 }
                 &self.servo
@@ -344,19 +278,11 @@ impl CommandWriter {
                 &self.speed
             }
             Command::Stop { code, deceleration } => {
-                self.values.extend([
-                    Value::Int32(code),
-                    Value::Double(deceleration),
-                    Value::Int32(0),
-                ]);
+                self.values.extend([Value::Int32(code), Value::Double(deceleration), Value::Int32(0)]);
                 &self.simple
             }
             Command::Watchdog { min_hz } => {
-                self.values.extend([
-                    Value::Int32(cmd::SET_WATCHDOG),
-                    Value::Double(min_hz),
-                    Value::Int32(0),
-                ]);
+                self.values.extend([Value::Int32(cmd::SET_WATCHDOG), Value::Double(min_hz), Value::Int32(0)]);
                 &self.simple
             }
             Command::StopScript => {
@@ -366,18 +292,13 @@ impl CommandWriter {
         };
         self.out.clear();
         recipe.encode_package(&self.values, &mut self.out)?;
-        self.stream
-            .write_all(&self.out)
-            .map_err(DriverError::io("RTDE write"))
+        self.stream.write_all(&self.out).map_err(DriverError::io("RTDE write"))
     }
 }
 
 impl Session {
     /// The next state package, `Ok(None)` when none arrived before `deadline`.
-    pub(crate) fn read_state(
-        &mut self,
-        deadline: Instant,
-    ) -> Result<Option<RobotState>, DriverError> {
+    pub(crate) fn read_state(&mut self, deadline: Instant) -> Result<Option<RobotState>, DriverError> {
         loop {
             let Some(frame) = self.next_frame(deadline)? else {
                 return Ok(None);
@@ -410,11 +331,7 @@ impl Session {
     fn state_from_values(&self) -> RobotState {
         let v = &self.values;
         let f = |i: usize| v.get(i).and_then(Value::as_f64).unwrap_or(f64::NAN);
-        let vec6 = |i: usize| {
-            v.get(i)
-                .and_then(Value::as_vector6)
-                .unwrap_or([f64::NAN; 6])
-        };
+        let vec6 = |i: usize| v.get(i).and_then(Value::as_vector6).unwrap_or([f64::NAN; 6]);
         #[allow(clippy::cast_possible_truncation)]
         let int = |i: usize| v.get(i).and_then(Value::as_i64).unwrap_or(-1) as i32;
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
@@ -441,15 +358,11 @@ impl Session {
 /// Sends the control program to the script port.
 pub(crate) fn upload_program(cfg: &Ur5DriverConfig, text: &str) -> Result<(), DriverError> {
     let addr = resolve(&cfg.host, cfg.script_port)?;
-    let mut s =
-        TcpStream::connect_timeout(&addr, Duration::from_millis(cfg.connect_timeout_ms.max(1)))
-            .map_err(DriverError::io("connecting to the script port"))?;
-    s.set_write_timeout(Some(Duration::from_secs(2)))
-        .map_err(DriverError::io("script port"))?;
-    s.write_all(text.as_bytes())
-        .map_err(DriverError::io("uploading the control program"))?;
-    s.flush()
-        .map_err(DriverError::io("uploading the control program"))?;
+    let mut s = TcpStream::connect_timeout(&addr, Duration::from_millis(cfg.connect_timeout_ms.max(1)))
+        .map_err(DriverError::io("connecting to the script port"))?;
+    s.set_write_timeout(Some(Duration::from_secs(2))).map_err(DriverError::io("script port"))?;
+    s.write_all(text.as_bytes()).map_err(DriverError::io("uploading the control program"))?;
+    s.flush().map_err(DriverError::io("uploading the control program"))?;
     // Closing right away is fine for the controller; give it the bytes before the FIN.
     std::thread::sleep(Duration::from_millis(20));
     Ok(())

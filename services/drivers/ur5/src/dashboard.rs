@@ -19,31 +19,21 @@ pub(crate) struct Dashboard {
 impl Dashboard {
     pub(crate) fn connect(cfg: &Ur5DriverConfig) -> Result<Self, DriverError> {
         let addr = resolve(&cfg.host, cfg.dashboard_port)?;
-        let s =
-            TcpStream::connect_timeout(&addr, Duration::from_millis(cfg.connect_timeout_ms.max(1)))
-                .map_err(DriverError::io("connecting to the dashboard"))?;
-        s.set_read_timeout(Some(Duration::from_secs(2)))
-            .map_err(DriverError::io("dashboard socket"))?;
+        let s = TcpStream::connect_timeout(&addr, Duration::from_millis(cfg.connect_timeout_ms.max(1)))
+            .map_err(DriverError::io("connecting to the dashboard"))?;
+        s.set_read_timeout(Some(Duration::from_secs(2))).map_err(DriverError::io("dashboard socket"))?;
         let writer = s.try_clone().map_err(DriverError::io("dashboard socket"))?;
-        let mut d = Self {
-            reader: BufReader::new(s),
-            writer,
-        };
+        let mut d = Self { reader: BufReader::new(s), writer };
         let welcome = d.line()?;
         if !welcome.starts_with("Connected") {
-            return Err(DriverError::Protocol(
-                teleop_rtde::RtdeError::BadDashboardReply(welcome),
-            ));
+            return Err(DriverError::Protocol(teleop_rtde::RtdeError::BadDashboardReply(welcome)));
         }
         Ok(d)
     }
 
     fn line(&mut self) -> Result<String, DriverError> {
         let mut line = String::new();
-        let n = self
-            .reader
-            .read_line(&mut line)
-            .map_err(DriverError::io("dashboard read"))?;
+        let n = self.reader.read_line(&mut line).map_err(DriverError::io("dashboard read"))?;
         if n == 0 {
             return Err(DriverError::Closed);
         }

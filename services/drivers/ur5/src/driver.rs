@@ -15,9 +15,7 @@ use crate::state::{DriverEvent, RobotState};
 use crate::{Ur5DriverConfig, script};
 
 fn now_ns() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
 }
 
 fn relock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -90,9 +88,7 @@ pub struct Ur5Driver {
 
 impl std::fmt::Debug for Ur5Driver {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Ur5Driver")
-            .field("host", &self.inner.config.host)
-            .finish_non_exhaustive()
+        f.debug_struct("Ur5Driver").field("host", &self.inner.config.host).finish_non_exhaustive()
     }
 }
 
@@ -104,12 +100,7 @@ impl Ur5Driver {
         let inner = Arc::new(Inner {
             config,
             stop: AtomicBool::new(false),
-            link: Mutex::new(Link {
-                writer: None,
-                current: Command::None,
-                sent_this_cycle: false,
-                ready: false,
-            }),
+            link: Mutex::new(Link { writer: None, current: Command::None, sent_this_cycle: false, ready: false }),
             events: events_tx,
             state: state_tx,
             counters: Counters::default(),
@@ -122,12 +113,7 @@ impl Ur5Driver {
                 .spawn(move || run(&inner))
                 .map_err(DriverError::io("starting the driver thread"))?
         };
-        Ok(Self {
-            inner,
-            thread: Some(thread),
-            events: Mutex::new(Some(events_rx)),
-            state: state_rx,
-        })
+        Ok(Self { inner, thread: Some(thread), events: Mutex::new(Some(events_rx)), state: state_rx })
     }
 
     /// The event stream (once; later calls return `None`).
@@ -157,11 +143,7 @@ impl Ur5Driver {
         let mut link = relock(&self.inner.link);
         if !link.ready {
             bump(&self.inner.counters.refused_commands);
-            return Err(if link.writer.is_some() {
-                DriverError::ProgramNotRunning
-            } else {
-                DriverError::NotConnected
-            });
+            return Err(if link.writer.is_some() { DriverError::ProgramNotRunning } else { DriverError::NotConnected });
         }
         let servo = self.inner.config.servo;
         let Some(w) = link.writer.as_mut() else {
@@ -198,32 +180,20 @@ impl Ur5Driver {
             bump(&self.inner.counters.refused_commands);
             return Err(DriverError::NonFinite);
         }
-        self.command(Command::Speed {
-            qd: qd_rad_s,
-            acceleration: acceleration_rad_s2,
-        })
+        self.command(Command::Speed { qd: qd_rad_s, acceleration: acceleration_rad_s2 })
     }
 
     /// stopJ: decelerate to a stand-still.
     pub fn stop_j(&self, deceleration_rad_s2: f64) -> Result<(), DriverError> {
-        self.command(Command::Stop {
-            code: cmd::STOPJ,
-            deceleration: deceleration_rad_s2,
-        })
+        self.command(Command::Stop { code: cmd::STOPJ, deceleration: deceleration_rad_s2 })
     }
 
     pub fn servo_stop(&self, deceleration_rad_s2: f64) -> Result<(), DriverError> {
-        self.command(Command::Stop {
-            code: cmd::SERVO_STOP,
-            deceleration: deceleration_rad_s2,
-        })
+        self.command(Command::Stop { code: cmd::SERVO_STOP, deceleration: deceleration_rad_s2 })
     }
 
     pub fn speed_stop(&self, deceleration_rad_s2: f64) -> Result<(), DriverError> {
-        self.command(Command::Stop {
-            code: cmd::SPEED_STOP,
-            deceleration: deceleration_rad_s2,
-        })
+        self.command(Command::Stop { code: cmd::SPEED_STOP, deceleration: deceleration_rad_s2 })
     }
 
     /// Asks the dashboard to unlock a protective stop; its reply.
@@ -275,9 +245,7 @@ impl Drop for Ur5Driver {
 fn nap(inner: &Inner, d: Duration) {
     let end = Instant::now() + d;
     while !inner.stop.load(Ordering::SeqCst) && Instant::now() < end {
-        std::thread::sleep(
-            Duration::from_millis(10).min(end.saturating_duration_since(Instant::now())),
-        );
+        std::thread::sleep(Duration::from_millis(10).min(end.saturating_duration_since(Instant::now())));
     }
 }
 
@@ -294,13 +262,9 @@ fn run(inner: &Inner) {
                 if connected_once {
                     inner.event(DriverEvent::Reconnected);
                 } else {
-                    inner.event(DriverEvent::Connected {
-                        version,
-                        frequency_hz: session.frequency_hz,
-                    });
+                    inner.event(DriverEvent::Connected { version, frequency_hz: session.frequency_hz });
                 }
                 connected_once = true;
-                outage_reported = false;
                 let reason = stream(inner, session);
                 {
                     let mut link = relock(&inner.link);
@@ -318,16 +282,12 @@ fn run(inner: &Inner) {
             }
             Err(e) => {
                 if !outage_reported {
-                    inner.event(DriverEvent::Disconnected {
-                        reason: e.to_string(),
-                    });
+                    inner.event(DriverEvent::Disconnected { reason: e.to_string() });
                     outage_reported = true;
                 }
                 tracing::debug!(target: "ur5", "connecting: {e}; retry in {backoff:?}");
                 nap(inner, backoff);
-                backoff = (backoff * 2).min(Duration::from_millis(
-                    cfg.reconnect_max_ms.max(cfg.reconnect_initial_ms),
-                ));
+                backoff = (backoff * 2).min(Duration::from_millis(cfg.reconnect_max_ms.max(cfg.reconnect_initial_ms)));
             }
         }
     }
@@ -338,16 +298,10 @@ fn open(inner: &Inner) -> Result<(Session, (u32, u32, u32, u32)), DriverError> {
     if cfg.use_dashboard {
         let (_, robot, safety) = Dashboard::connect(cfg)?.status()?;
         if robot != robot_mode::RUNNING {
-            return Err(DriverError::NotReady(format!(
-                "robot mode {}",
-                robot_mode::name(robot)
-            )));
+            return Err(DriverError::NotReady(format!("robot mode {}", robot_mode::name(robot))));
         }
         if safety_mode::is_stopped(safety) && safety != safety_mode::PROTECTIVE_STOP {
-            return Err(DriverError::NotReady(format!(
-                "safety mode {}",
-                safety_mode::name(safety)
-            )));
+            return Err(DriverError::NotReady(format!("safety mode {}", safety_mode::name(safety))));
         }
     }
     let session = Session::open(cfg)?;
@@ -424,21 +378,16 @@ fn stream(inner: &Inner, mut session: Session) -> String {
         let running = state.program_running();
         let next = match phase {
             None if running => Some(
-                set(inner, Command::StopScript).map_or(Phase::Upload { after: now }, |()| {
-                    Phase::StoppingOld { since: now }
-                }),
+                set(inner, Command::StopScript)
+                    .map_or(Phase::Upload { after: now }, |()| Phase::StoppingOld { since: now }),
             ),
             None => Some(Phase::Upload { after: now }),
-            Some(Phase::StoppingOld { since })
-                if !running || now - since > Duration::from_secs(1) =>
-            {
+            Some(Phase::StoppingOld { since }) if !running || now - since > Duration::from_secs(1) => {
                 let _ = set(inner, Command::None);
                 Some(Phase::Upload { after: now })
             }
             Some(Phase::Upload { after })
-                if now >= after
-                    && state.robot_mode == robot_mode::RUNNING
-                    && !state.safety_stopped() =>
+                if now >= after && state.robot_mode == robot_mode::RUNNING && !state.safety_stopped() =>
             {
                 let _ = set(inner, Command::None);
                 bump(&inner.counters.program_uploads);
@@ -446,28 +395,21 @@ fn stream(inner: &Inner, mut session: Session) -> String {
                     Ok(()) => Some(Phase::Starting { since: now }),
                     Err(e) => {
                         tracing::warn!(target: "ur5", "uploading the control program: {e}");
-                        Some(Phase::Upload {
-                            after: now + Duration::from_millis(500),
-                        })
+                        Some(Phase::Upload { after: now + Duration::from_millis(500) })
                     }
                 }
             }
             Some(Phase::Starting { .. }) if running && reg == handshake::READY => {
                 if cfg.watchdog_min_hz > 0.0 {
-                    let _ = set(
-                        inner,
-                        Command::Watchdog {
-                            min_hz: cfg.watchdog_min_hz,
-                        },
-                    );
+                    let _ = set(inner, Command::Watchdog { min_hz: cfg.watchdog_min_hz });
                     Some(Phase::Arming { since: now })
                 } else {
                     Some(make_ready(inner))
                 }
             }
-            Some(
-                Phase::Starting { since } | Phase::Arming { since } | Phase::Clearing { since },
-            ) if now - since > start_timeout => {
+            Some(Phase::Starting { since } | Phase::Arming { since } | Phase::Clearing { since })
+                if now - since > start_timeout =>
+            {
                 tracing::warn!(target: "ur5", "the control program did not start in {start_timeout:?}; uploading again");
                 Some(Phase::Upload { after: now })
             }
@@ -483,9 +425,7 @@ fn stream(inner: &Inner, mut session: Session) -> String {
                     link.current = Command::None;
                 }
                 inner.event(DriverEvent::ProgramStopped);
-                Some(Phase::Upload {
-                    after: now + Duration::from_millis(200),
-                })
+                Some(Phase::Upload { after: now + Duration::from_millis(200) })
             }
             other => other,
         };
@@ -493,8 +433,7 @@ fn stream(inner: &Inner, mut session: Session) -> String {
         // The keep-alive: the current command once per cycle, unless a command went out.
         {
             let mut link = relock(&inner.link);
-            if phase == Some(Phase::Ready) && !link.current.is_streaming() && reg == handshake::DONE
-            {
+            if phase == Some(Phase::Ready) && !link.current.is_streaming() && reg == handshake::DONE {
                 link.current = Command::None;
                 link.sent_this_cycle = false;
             }
@@ -540,16 +479,13 @@ fn make_ready(inner: &Inner) -> Phase {
 }
 
 fn report_transitions(inner: &Inner, prev: Option<&RobotState>, now: &RobotState) {
-    let (p_safety, p_robot) = prev.map_or((safety_mode::NORMAL, robot_mode::RUNNING), |p| {
-        (p.safety_mode, p.robot_mode)
-    });
+    let (p_safety, p_robot) =
+        prev.map_or((safety_mode::NORMAL, robot_mode::RUNNING), |p| (p.safety_mode, p.robot_mode));
     if now.safety_mode != p_safety {
         match now.safety_mode {
             safety_mode::PROTECTIVE_STOP => inner.event(DriverEvent::ProtectiveStop),
             safety_mode::SYSTEM_EMERGENCY_STOP | safety_mode::ROBOT_EMERGENCY_STOP => {
-                inner.event(DriverEvent::EmergencyStop {
-                    safety_mode: now.safety_mode,
-                })
+                inner.event(DriverEvent::EmergencyStop { safety_mode: now.safety_mode })
             }
             safety_mode::NORMAL | safety_mode::REDUCED if safety_mode::is_stopped(p_safety) => {
                 inner.event(DriverEvent::ProtectiveStopCleared)
@@ -558,8 +494,6 @@ fn report_transitions(inner: &Inner, prev: Option<&RobotState>, now: &RobotState
         }
     }
     if now.robot_mode != p_robot && now.robot_mode != robot_mode::RUNNING {
-        inner.event(DriverEvent::RobotNotRunning {
-            robot_mode: now.robot_mode,
-        });
+        inner.event(DriverEvent::RobotNotRunning { robot_mode: now.robot_mode });
     }
 }

@@ -5,10 +5,7 @@ use thiserror::Error;
 #[non_exhaustive]
 pub enum DriverError {
     #[error("{what}: {source}")]
-    Io {
-        what: &'static str,
-        source: std::io::Error,
-    },
+    Io { what: &'static str, source: std::io::Error },
     #[error("RTDE: {0}")]
     Protocol(#[from] teleop_rtde::RtdeError),
     #[error("the controller refused protocol version {0}")]

@@ -8,11 +8,11 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use teleop_rtde::Value;
 use teleop_rtde::control::{robot_mode, robot_status, runtime_state, safety_mode, safety_status};
 use teleop_rtde::variables::Register;
-use teleop_rtde::{DataType, Value};
 
-use super::program::{ControlProgram, Motion, ProgramEnd, Setpoint};
+use super::program::{ControlProgram, ProgramEnd, Setpoint};
 use super::registers::Registers;
 use super::{ControllerState, Shared, bump};
 use crate::arm_controller::ARM_DOF;
@@ -132,13 +132,7 @@ impl OutputVar {
             Self::RobotStatusBits => Value::Uint32(s.robot_status_bits),
             Self::SafetyStatusBits => Value::Uint32(s.safety_status_bits),
             // 253 is a joint's RUNNING mode, 236 its power-off mode.
-            Self::JointMode => Value::Vector6Int32(
-                [if s.robot_mode == robot_mode::RUNNING {
-                    253
-                } else {
-                    236
-                }; 6],
-            ),
+            Self::JointMode => Value::Vector6Int32([if s.robot_mode == robot_mode::RUNNING { 253 } else { 236 }; 6]),
             Self::ExecutionTime => Value::Double(s.execution_time_ms),
             Self::Register(r) => s.registers.read(r),
             Self::InputBitsLow => low(s.registers.input_bits_low),
@@ -156,14 +150,7 @@ fn ur_pose(tcp_in_base_link: &Isometry3<f64>) -> [f64; 6] {
     let turn = Isometry3::rotation(Vector3::z() * std::f64::consts::PI);
     let p = turn.inverse() * tcp_in_base_link;
     let r = p.rotation.scaled_axis();
-    [
-        p.translation.x,
-        p.translation.y,
-        p.translation.z,
-        r.x,
-        r.y,
-        r.z,
-    ]
+    [p.translation.x, p.translation.y, p.translation.z, r.x, r.y, r.z]
 }
 
 fn tcp_speed(prev: &Isometry3<f64>, now: &Isometry3<f64>, dt: f64) -> [f64; 6] {
@@ -217,11 +204,7 @@ pub(crate) fn run(shared: &Arc<Shared>) {
 
 fn snapshot(t: &Twin, st: &mut ControllerState, dt: f64, execution_time_ms: f64) -> Snapshot {
     let arm = t.arm_state();
-    let prev = st.previous.unwrap_or(Previous {
-        qd: arm.qd_rad_s,
-        target_qd: arm.target_qd_rad_s,
-        tcp: arm.tcp_pose,
-    });
+    let prev = st.previous.unwrap_or(Previous { qd: arm.qd_rad_s, target_qd: arm.target_qd_rad_s, tcp: arm.tcp_pose });
     let diff = |a: &[f64; ARM_DOF], b: &[f64; ARM_DOF]| std::array::from_fn(|i| (a[i] - b[i]) / dt);
     let playing = st.program.is_some() && !st.paused;
     let runtime = if playing {
@@ -256,11 +239,7 @@ fn snapshot(t: &Twin, st: &mut ControllerState, dt: f64, execution_time_ms: f64)
         execution_time_ms,
         registers: st.registers.clone(),
     };
-    st.previous = Some(Previous {
-        qd: arm.qd_rad_s,
-        target_qd: arm.target_qd_rad_s,
-        tcp: arm.tcp_pose,
-    });
+    st.previous = Some(Previous { qd: arm.qd_rad_s, target_qd: arm.target_qd_rad_s, tcp: arm.tcp_pose });
     s
 }
 
@@ -268,8 +247,7 @@ fn snapshot(t: &Twin, st: &mut ControllerState, dt: f64, execution_time_ms: f64)
 fn end_program(shared: &Shared, st: &mut ControllerState, setpoint: &Setpoint, why: &str) {
     if let Some(p) = st.program.take() {
         if !safety_mode::is_stopped(st.safety_mode) {
-            st.stopping =
-                Some(p.final_stop(setpoint, shared.config.program_stop_deceleration_rad_s2));
+            st.stopping = Some(p.final_stop(setpoint, shared.config.program_stop_deceleration_rad_s2));
         }
         st.log(format!("program {} stopped: {why}", p.name));
         st.last_program_name = p.name;
@@ -281,20 +259,14 @@ fn control_step(shared: &Shared, t: &mut Twin, st: &mut ControllerState, dt: f64
     let now = t.time_s();
     st.time_s = now;
     let arm = t.arm_state();
-    let setpoint = Setpoint {
-        q_rad: arm.target_q_rad,
-        qd_rad_s: arm.target_qd_rad_s,
-    };
+    let setpoint = Setpoint { q_rad: arm.target_q_rad, qd_rad_s: arm.target_qd_rad_s };
 
     match arm.protective_stop {
         Some(reason) if st.safety_mode != safety_mode::PROTECTIVE_STOP => {
             st.safety_mode = safety_mode::PROTECTIVE_STOP;
             st.protective_stop_since_s = Some(now);
             st.stopping = None;
-            st.log(format!(
-                "protective stop ({reason:?}, {:.0} N)",
-                arm.stop_force_n
-            ));
+            st.log(format!("protective stop ({reason:?}, {:.0} N)", arm.stop_force_n));
             end_program(shared, st, &setpoint, "protective stop");
         }
         None if st.safety_mode == safety_mode::PROTECTIVE_STOP => {
@@ -328,10 +300,7 @@ fn control_step(shared: &Shared, t: &mut Twin, st: &mut ControllerState, dt: f64
                 ProgramEnd::StopScript => "stop script received".to_owned(),
                 ProgramEnd::Watchdog { period_s } => {
                     bump(&shared.stats.watchdog_expiries);
-                    format!(
-                        "RTDE input watchdog: no update of the command register for {:.0} ms",
-                        period_s * 1e3
-                    )
+                    format!("RTDE input watchdog: no update of the command register for {:.0} ms", period_s * 1e3)
                 }
                 ProgramEnd::Error(e) => e,
             });
@@ -366,10 +335,7 @@ fn start_program(shared: &Shared, st: &mut ControllerState, setpoint: &Setpoint,
             }
             st.stopping = None;
             p.begin(&mut st.registers);
-            st.log(format!(
-                "program {} started (register offsets {} / {})",
-                p.name, p.offset_int, p.offset_float
-            ));
+            st.log(format!("program {} started (register offsets {} / {})", p.name, p.offset_int, p.offset_float));
             st.program = Some(p);
             bump(&shared.stats.programs_started);
         }
@@ -383,14 +349,13 @@ fn start_program(shared: &Shared, st: &mut ControllerState, setpoint: &Setpoint,
 #[cfg(test)]
 mod tests {
     use super::*;
+    use teleop_rtde::DataType;
 
     #[test]
     fn tcp_pose_is_reported_in_the_controllers_base_frame() {
         let tcp = Isometry3::translation(0.4, 0.1, 0.3);
         let p = ur_pose(&tcp);
-        assert!(
-            (p[0] + 0.4).abs() < 1e-12 && (p[1] + 0.1).abs() < 1e-12 && (p[2] - 0.3).abs() < 1e-12
-        );
+        assert!((p[0] + 0.4).abs() < 1e-12 && (p[1] + 0.1).abs() < 1e-12 && (p[2] - 0.3).abs() < 1e-12);
         // The turn by π about z is the rotation vector (0, 0, ±π).
         assert!((p[5].abs() - std::f64::consts::PI).abs() < 1e-9, "{p:?}");
         assert_eq!(DataType::Vector6d.size(), 48);

@@ -21,10 +21,7 @@ pub(crate) fn accept(shared: &Arc<Shared>, listener: &TcpListener) {
         }
         let Ok(stream) = stream else { continue };
         let s = shared.clone();
-        if let Err(e) = std::thread::Builder::new()
-            .name("ur-dashboard-conn".into())
-            .spawn(move || serve(&s, stream))
-        {
+        if let Err(e) = std::thread::Builder::new().name("ur-dashboard-conn".into()).spawn(move || serve(&s, stream)) {
             tracing::warn!("dashboard: cannot serve a client: {e}");
         }
     }
@@ -56,11 +53,7 @@ fn serve(shared: &Shared, stream: TcpStream) {
                 }
             }
             Ok(_) => {}
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
-                ) => {}
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => {}
             Err(_) => break,
         }
         if line.len() > MAX_LINE {
@@ -76,10 +69,7 @@ fn respond(shared: &Shared, cmd: &Command) -> String {
         Command::PolyscopeVersion => dashboard::polyscope_reply(cfg.series.version()),
         Command::RobotMode => dashboard::robotmode_reply(shared.state().robot_mode),
         Command::SafetyMode => dashboard::safetymode_reply(shared.state().safety_mode),
-        Command::SafetyStatus => format!(
-            "Safetystatus: {}",
-            safety_mode::name(shared.state().safety_mode)
-        ),
+        Command::SafetyStatus => format!("Safetystatus: {}", safety_mode::name(shared.state().safety_mode)),
         Command::PowerOn => {
             let mut st = shared.state();
             if st.robot_mode <= robot_mode::POWER_OFF {
@@ -126,11 +116,7 @@ fn respond(shared: &Shared, cmd: &Command) -> String {
                 (Some(p), true) => format!("PAUSED {}", p.name),
                 (None, _) => format!(
                     "STOPPED {}",
-                    if st.last_program_name.is_empty() {
-                        "<unnamed>"
-                    } else {
-                        &st.last_program_name
-                    }
+                    if st.last_program_name.is_empty() { "<unnamed>" } else { &st.last_program_name }
                 ),
             }
         }
@@ -158,10 +144,7 @@ fn pause(shared: &Shared) -> String {
         let arm = t.arm_state();
         let mut st = shared.state();
         let decel = shared.config.program_stop_deceleration_rad_s2;
-        let setpoint = super::program::Setpoint {
-            q_rad: arm.target_q_rad,
-            qd_rad_s: arm.target_qd_rad_s,
-        };
+        let setpoint = super::program::Setpoint { q_rad: arm.target_q_rad, qd_rad_s: arm.target_qd_rad_s };
         let stop = match (&st.program, st.paused) {
             (Some(p), false) => Some(p.final_stop(&setpoint, decel)),
             _ => None,

@@ -238,21 +238,11 @@ impl std::fmt::Debug for UrController {
 #[derive(Debug, thiserror::Error)]
 pub enum UrControllerError {
     #[error("binding {what} on {addr}: {source}")]
-    Bind {
-        what: &'static str,
-        addr: SocketAddr,
-        source: std::io::Error,
-    },
+    Bind { what: &'static str, addr: SocketAddr, source: std::io::Error },
     #[error("the address {0} is not a loopback address")]
     NotLoopback(IpAddr),
-    #[error(
-        "the emulated {series:?} runs at {want} Hz but the twin's controller cycle is {have} Hz"
-    )]
-    CycleMismatch {
-        series: Series,
-        want: f64,
-        have: f64,
-    },
+    #[error("the emulated {series:?} runs at {want} Hz but the twin's controller cycle is {have} Hz")]
+    CycleMismatch { series: Series, want: f64, have: f64 },
     #[error("spawning a thread: {0}")]
     Spawn(std::io::Error),
 }
@@ -276,14 +266,8 @@ impl UrController {
             });
         }
         let rtde = bind("RTDE", SocketAddr::new(config.address, config.rtde_port))?;
-        let script = bind(
-            "script port",
-            SocketAddr::new(config.address, config.script_port),
-        )?;
-        let dashboard = bind(
-            "dashboard",
-            SocketAddr::new(config.address, config.dashboard_port),
-        )?;
+        let script = bind("script port", SocketAddr::new(config.address, config.script_port))?;
+        let dashboard = bind("dashboard", SocketAddr::new(config.address, config.dashboard_port))?;
         let local = |l: &TcpListener, what| {
             l.local_addr().map_err(|source| UrControllerError::Bind {
                 what,
@@ -291,11 +275,8 @@ impl UrController {
                 source,
             })
         };
-        let (rtde_addr, script_addr, dashboard_addr) = (
-            local(&rtde, "RTDE")?,
-            local(&script, "script port")?,
-            local(&dashboard, "dashboard")?,
-        );
+        let (rtde_addr, script_addr, dashboard_addr) =
+            (local(&rtde, "RTDE")?, local(&script, "script port")?, local(&dashboard, "dashboard")?);
         let robot_mode = if config.start_running {
             teleop_rtde::control::robot_mode::RUNNING
         } else {
@@ -327,10 +308,7 @@ impl UrController {
             rtde_epoch: AtomicU64::new(0),
         });
         let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
-            std::thread::Builder::new()
-                .name(name.into())
-                .spawn(f)
-                .map_err(UrControllerError::Spawn)
+            std::thread::Builder::new().name(name.into()).spawn(f).map_err(UrControllerError::Spawn)
         };
         let mut threads = Vec::new();
         {
@@ -339,33 +317,17 @@ impl UrController {
         }
         {
             let s = shared.clone();
-            threads.push(spawn(
-                "ur-script",
-                Box::new(move || script_server::accept(&s, &script)),
-            )?);
+            threads.push(spawn("ur-script", Box::new(move || script_server::accept(&s, &script)))?);
         }
         {
             let s = shared.clone();
-            threads.push(spawn(
-                "ur-dashboard",
-                Box::new(move || dashboard_server::accept(&s, &dashboard)),
-            )?);
+            threads.push(spawn("ur-dashboard", Box::new(move || dashboard_server::accept(&s, &dashboard)))?);
         }
         let rtde_acceptor = {
             let s = shared.clone();
-            Some(spawn(
-                "ur-rtde",
-                Box::new(move || rtde_server::accept(&s, &rtde, 0)),
-            )?)
+            Some(spawn("ur-rtde", Box::new(move || rtde_server::accept(&s, &rtde, 0)))?)
         };
-        Ok(Self {
-            shared,
-            rtde_addr,
-            script_addr,
-            dashboard_addr,
-            threads,
-            rtde_acceptor,
-        })
+        Ok(Self { shared, rtde_addr, script_addr, dashboard_addr, threads, rtde_acceptor })
     }
 
     #[must_use]
@@ -405,10 +367,7 @@ impl UrController {
         self.shared.rtde_epoch.fetch_add(1, Ordering::SeqCst);
         self.shared.rtde.close_all();
         // Wake the acceptor so that it sees the new epoch and drops its listener.
-        let _ = std::net::TcpStream::connect_timeout(
-            &self.rtde_addr,
-            std::time::Duration::from_millis(200),
-        );
+        let _ = std::net::TcpStream::connect_timeout(&self.rtde_addr, std::time::Duration::from_millis(200));
         if let Some(t) = self.rtde_acceptor.take() {
             let _ = t.join();
         }

@@ -30,18 +30,9 @@ pub enum Motion {
     /// servoJ: the newest target wins.
     Servo { q_rad: [f64; ARM_DOF] },
     /// speedJ: ramp to `qd_goal` with `acceleration`.
-    Speed {
-        qd_goal: [f64; ARM_DOF],
-        acceleration: f64,
-        q_rad: [f64; ARM_DOF],
-        qd_rad_s: [f64; ARM_DOF],
-    },
+    Speed { qd_goal: [f64; ARM_DOF], acceleration: f64, q_rad: [f64; ARM_DOF], qd_rad_s: [f64; ARM_DOF] },
     /// stopJ-like deceleration, all joints stopping together.
-    Stop {
-        deceleration: [f64; ARM_DOF],
-        q_rad: [f64; ARM_DOF],
-        qd_rad_s: [f64; ARM_DOF],
-    },
+    Stop { deceleration: [f64; ARM_DOF], q_rad: [f64; ARM_DOF], qd_rad_s: [f64; ARM_DOF] },
 }
 
 impl Motion {
@@ -49,21 +40,11 @@ impl Motion {
     /// so that they stop at the same time, as stopj does.
     #[must_use]
     pub fn stop_from(from: &Setpoint, deceleration: f64) -> Self {
-        let a = if deceleration.is_finite() && deceleration > 0.0 {
-            deceleration
-        } else {
-            4.0
-        };
+        let a = if deceleration.is_finite() && deceleration > 0.0 { deceleration } else { 4.0 };
         let peak = from.qd_rad_s.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let t_stop = peak / a;
-        let decel = from
-            .qd_rad_s
-            .map(|v| if t_stop > 0.0 { v.abs() / t_stop } else { a });
-        Self::Stop {
-            deceleration: decel,
-            q_rad: from.q_rad,
-            qd_rad_s: from.qd_rad_s,
-        }
+        let decel = from.qd_rad_s.map(|v| if t_stop > 0.0 { v.abs() / t_stop } else { a });
+        Self::Stop { deceleration: decel, q_rad: from.q_rad, qd_rad_s: from.qd_rad_s }
     }
 
     /// Advances one cycle of `dt` s; the joint target to send, if any.
@@ -71,12 +52,7 @@ impl Motion {
         match self {
             Self::Hold => None,
             Self::Servo { q_rad } => Some(*q_rad),
-            Self::Speed {
-                qd_goal,
-                acceleration,
-                q_rad,
-                qd_rad_s,
-            } => {
+            Self::Speed { qd_goal, acceleration, q_rad, qd_rad_s } => {
                 let dv = *acceleration * dt;
                 for i in 0..ARM_DOF {
                     qd_rad_s[i] += (qd_goal[i] - qd_rad_s[i]).clamp(-dv, dv);
@@ -84,11 +60,7 @@ impl Motion {
                 }
                 Some(*q_rad)
             }
-            Self::Stop {
-                deceleration,
-                q_rad,
-                qd_rad_s,
-            } => {
+            Self::Stop { deceleration, q_rad, qd_rad_s } => {
                 for i in 0..ARM_DOF {
                     let v = qd_rad_s[i];
                     let dv = (deceleration[i] * dt).min(v.abs());
@@ -152,9 +124,7 @@ pub struct ControlProgram {
 pub enum ScriptError {
     #[error("no `def name():` … `end` program in the text")]
     NoProgram,
-    #[error(
-        "program '{0}' does not use the register protocol; only register-based control programs are emulated"
-    )]
+    #[error("program '{0}' does not use the register protocol; only register-based control programs are emulated")]
     NotRegisterProtocol(String),
     #[error("register offset {0} leaves no room for the protocol's registers")]
     BadOffset(usize),
@@ -180,11 +150,7 @@ fn offset_of(text: &str, var: &str) -> Result<usize, ScriptError> {
                 let v = value.trim_start();
                 let digits: String = v.chars().take_while(char::is_ascii_digit).collect();
                 if let Ok(n) = digits.parse::<usize>() {
-                    return if n + 12 <= REGISTER_COUNT {
-                        Ok(n)
-                    } else {
-                        Err(ScriptError::BadOffset(n))
-                    };
+                    return if n + 12 <= REGISTER_COUNT { Ok(n) } else { Err(ScriptError::BadOffset(n)) };
                 }
             }
         }
@@ -239,10 +205,7 @@ impl ControlProgram {
         if let Some(hz) = self.watchdog_min_hz {
             let period = 1.0 / hz;
             if now_s - regs.input_int_written_s[self.offset_int] > period {
-                return Step {
-                    target: None,
-                    end: Some(ProgramEnd::Watchdog { period_s: period }),
-                };
+                return Step { target: None, end: Some(ProgramEnd::Watchdog { period_s: period }) };
             }
         }
         let code = regs.input_int[self.offset_int];
@@ -298,20 +261,12 @@ impl ControlProgram {
             cmd::SPEEDJ => {
                 let qd = self.joints(regs);
                 let acceleration = self.float(regs, args::SPEEDJ_ACCELERATION);
-                if qd.iter().any(|v| !v.is_finite())
-                    || !(acceleration.is_finite() && acceleration > 0.0)
-                {
-                    return Some(ProgramEnd::Error(
-                        "speedj: speeds or acceleration invalid".into(),
-                    ));
+                if qd.iter().any(|v| !v.is_finite()) || !(acceleration.is_finite() && acceleration > 0.0) {
+                    return Some(ProgramEnd::Error("speedj: speeds or acceleration invalid".into()));
                 }
                 self.speed_cycles += 1;
                 match &mut self.motion {
-                    Motion::Speed {
-                        qd_goal,
-                        acceleration: a,
-                        ..
-                    } => {
+                    Motion::Speed { qd_goal, acceleration: a, .. } => {
                         *qd_goal = qd;
                         *a = acceleration;
                     }
@@ -326,9 +281,7 @@ impl ControlProgram {
                 }
                 None
             }
-            other => Some(ProgramEnd::Error(format!(
-                "command {other} is not emulated by the twin"
-            ))),
+            other => Some(ProgramEnd::Error(format!("command {other} is not emulated by the twin"))),
         }
     }
 
@@ -338,8 +291,7 @@ impl ControlProgram {
                 let decel = self.float(regs, args::FIRST);
                 let from = self.current(setpoint);
                 self.motion = Motion::stop_from(&from, decel);
-                let asynchronous = code == cmd::STOPJ
-                    && regs.input_int[self.offset_int + args::STOPJ_ASYNC_INT] != 0;
+                let asynchronous = code == cmd::STOPJ && regs.input_int[self.offset_int + args::STOPJ_ASYNC_INT] != 0;
                 self.done_when_stopped = !asynchronous;
                 None
             }
@@ -349,9 +301,7 @@ impl ControlProgram {
                 None
             }
             cmd::STOP_SCRIPT => Some(ProgramEnd::StopScript),
-            other => Some(ProgramEnd::Error(format!(
-                "command {other} is not emulated by the twin"
-            ))),
+            other => Some(ProgramEnd::Error(format!("command {other} is not emulated by the twin"))),
         }
     }
 
@@ -359,15 +309,9 @@ impl ControlProgram {
     /// otherwise.
     fn current(&self, setpoint: &Setpoint) -> Setpoint {
         match &self.motion {
-            Motion::Speed {
-                q_rad, qd_rad_s, ..
+            Motion::Speed { q_rad, qd_rad_s, .. } | Motion::Stop { q_rad, qd_rad_s, .. } => {
+                Setpoint { q_rad: *q_rad, qd_rad_s: *qd_rad_s }
             }
-            | Motion::Stop {
-                q_rad, qd_rad_s, ..
-            } => Setpoint {
-                q_rad: *q_rad,
-                qd_rad_s: *qd_rad_s,
-            },
             _ => *setpoint,
         }
     }
@@ -386,27 +330,18 @@ mod tests {
     const SCRIPT: &str = "def control():\n  global reg_offset_int = 24\n  global reg_offset_float = 24\n  while True:\n    c = read_input_integer_register(0 + reg_offset_int)\n    write_output_integer_register(0 + reg_offset_int, 1)\n    sync()\n  end\nend\n";
 
     fn still() -> Setpoint {
-        Setpoint {
-            q_rad: [0.0; ARM_DOF],
-            qd_rad_s: [0.0; ARM_DOF],
-        }
+        Setpoint { q_rad: [0.0; ARM_DOF], qd_rad_s: [0.0; ARM_DOF] }
     }
 
     #[test]
     fn recognises_the_register_protocol_and_its_offset() {
         let p = ControlProgram::recognise(SCRIPT).expect("recognised");
-        assert_eq!(
-            (p.name.as_str(), p.offset_int, p.offset_float),
-            ("control", 24, 24)
-        );
+        assert_eq!((p.name.as_str(), p.offset_int, p.offset_float), ("control", 24, 24));
         assert!(matches!(
             ControlProgram::recognise("def x():\n  movej([0,0,0,0,0,0])\nend\n"),
             Err(ScriptError::NotRegisterProtocol(_))
         ));
-        assert_eq!(
-            ControlProgram::recognise("movej([0,0,0,0,0,0])\n").err(),
-            Some(ScriptError::NoProgram)
-        );
+        assert_eq!(ControlProgram::recognise("movej([0,0,0,0,0,0])\n").err(), Some(ScriptError::NoProgram));
     }
 
     #[test]
@@ -426,10 +361,7 @@ mod tests {
         // A synchronous stop from a moving setpoint answers "done" only once stopped.
         r.input_int[24] = cmd::STOPJ;
         r.input_double[24] = 2.0;
-        let moving = Setpoint {
-            q_rad: [0.0; ARM_DOF],
-            qd_rad_s: [1.0, 0.5, 0.0, 0.0, 0.0, 0.0],
-        };
+        let moving = Setpoint { q_rad: [0.0; ARM_DOF], qd_rad_s: [1.0, 0.5, 0.0, 0.0, 0.0, 0.0] };
         let mut cycles = 0;
         let mut last = [0.0; ARM_DOF];
         loop {
@@ -444,14 +376,8 @@ mod tests {
             assert!(cycles < 1000);
         }
         // 1 rad/s at 2 rad/s² stops after 0.5 s and 0.25 rad; the slower joint proportionally.
-        assert!(
-            (cycles as f64 * 0.008 - 0.5).abs() < 0.02,
-            "{cycles} cycles"
-        );
-        assert!(
-            (last[0] - 0.25).abs() < 1e-9 && (last[1] - 0.125).abs() < 1e-9,
-            "{last:?}"
-        );
+        assert!((cycles as f64 * 0.008 - 0.5).abs() < 0.02, "{cycles} cycles");
+        assert!((last[0] - 0.25).abs() < 1e-9 && (last[1] - 0.125).abs() < 1e-9, "{last:?}");
         r.input_int[24] = cmd::NONE;
         p.step(&mut r, &moving, 0.0, 0.008);
         assert_eq!(r.output_int[24], handshake::READY);
@@ -478,22 +404,13 @@ mod tests {
         assert_eq!(p.step(&mut r, &still(), 1.0, 0.008).end, None);
         r.input_int[24] = cmd::NONE;
         assert_eq!(p.step(&mut r, &still(), 1.05, 0.008).end, None);
-        assert!(matches!(
-            p.step(&mut r, &still(), 1.2, 0.008).end,
-            Some(ProgramEnd::Watchdog { .. })
-        ));
+        assert!(matches!(p.step(&mut r, &still(), 1.2, 0.008).end, Some(ProgramEnd::Watchdog { .. })));
         let mut p = ControlProgram::recognise(SCRIPT).expect("recognised");
         r.input_int_written_s[24] = 0.0;
         r.input_int[24] = 1;
-        assert!(matches!(
-            p.step(&mut r, &still(), 0.0, 0.008).end,
-            Some(ProgramEnd::Error(_))
-        ));
+        assert!(matches!(p.step(&mut r, &still(), 0.0, 0.008).end, Some(ProgramEnd::Error(_))));
         r.input_int[24] = cmd::STOP_SCRIPT;
         let mut p = ControlProgram::recognise(SCRIPT).expect("recognised");
-        assert_eq!(
-            p.step(&mut r, &still(), 0.0, 0.008).end,
-            Some(ProgramEnd::StopScript)
-        );
+        assert_eq!(p.step(&mut r, &still(), 0.0, 0.008).end, Some(ProgramEnd::StopScript));
     }
 }

@@ -72,9 +72,7 @@ impl Registers {
                 self.input_int_written_s[n] = now_s;
             }
             (Some(Register::InputDouble(n)), Value::Double(v)) => self.input_double[n] = v,
-            (Some(Register::InputBit(n)), Value::Bool(v)) => {
-                set_bit(&mut self.input_bits_high, n - 64, v)
-            }
+            (Some(Register::InputBit(n)), Value::Bool(v)) => set_bit(&mut self.input_bits_high, n - 64, v),
             _ => match (name, value) {
                 ("input_bit_registers0_to_31", Value::Uint32(v)) => {
                     self.input_bits_low = (self.input_bits_low & !0xffff_ffff) | u64::from(v)

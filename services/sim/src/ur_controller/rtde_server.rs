@@ -9,9 +9,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
 
 use teleop_rtde::recipe::{IN_USE, NOT_FOUND};
-use teleop_rtde::{
-    ClientPackage, FrameDecoder, Recipe, ServerPackage, TextLevel, Value, variables,
-};
+use teleop_rtde::{ClientPackage, FrameDecoder, Recipe, ServerPackage, TextLevel, Value, variables};
 
 use super::cycle::OutputVar;
 use super::{Shared, bump};
@@ -144,12 +142,7 @@ fn serve(shared: &Arc<Shared>, conn: &Arc<Conn>, mut stream: TcpStream, epoch: u
         let n = match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => n,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
-                ) =>
-            {
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => {
                 continue;
             }
             Err(_) => break,
@@ -169,18 +162,10 @@ fn serve(shared: &Arc<Shared>, conn: &Arc<Conn>, mut stream: TcpStream, epoch: u
                     bump(&shared.stats.rtde_bad_packages);
                     if e.fatal {
                         bump(&shared.stats.rtde_fatal_streams);
-                        tracing::warn!(
-                            "RTDE client {}: {}; closing the connection",
-                            conn.id,
-                            e.error
-                        );
+                        tracing::warn!("RTDE client {}: {}; closing the connection", conn.id, e.error);
                         break 'outer;
                     }
-                    reply_text(
-                        conn,
-                        TextLevel::Error,
-                        &format!("package skipped: {}", e.error),
-                    );
+                    reply_text(conn, TextLevel::Error, &format!("package skipped: {}", e.error));
                 }
             }
         }
@@ -199,43 +184,22 @@ fn reply(conn: &Conn, p: &ServerPackage) {
 fn reply_text(conn: &Conn, level: TextLevel, text: &str) {
     let mut message = text.to_owned();
     message.truncate(250);
-    reply(
-        conn,
-        &ServerPackage::TextMessage {
-            level,
-            message,
-            source: "RTDE".into(),
-        },
-    );
+    reply(conn, &ServerPackage::TextMessage { level, message, source: "RTDE".into() });
 }
 
 fn handle(shared: &Shared, conn: &Conn, p: ClientPackage, values: &mut Vec<Value>) {
     match p {
-        ClientPackage::RequestProtocolVersion(v) => reply(
-            conn,
-            &ServerPackage::ProtocolVersionAccepted(v == teleop_rtde::PROTOCOL_VERSION),
-        ),
+        ClientPackage::RequestProtocolVersion(v) => {
+            reply(conn, &ServerPackage::ProtocolVersionAccepted(v == teleop_rtde::PROTOCOL_VERSION))
+        }
         ClientPackage::GetUrControlVersion => {
             let (major, minor, bugfix, build) = shared.config.series.version();
-            reply(
-                conn,
-                &ServerPackage::UrControlVersion {
-                    major,
-                    minor,
-                    bugfix,
-                    build,
-                },
-            );
+            reply(conn, &ServerPackage::UrControlVersion { major, minor, bugfix, build });
         }
-        ClientPackage::TextMessage {
-            message, source, ..
-        } => {
+        ClientPackage::TextMessage { message, source, .. } => {
             tracing::info!(target: "ur_controller", "RTDE client {} ({source}): {message}", conn.id)
         }
-        ClientPackage::SetupOutputs {
-            frequency_hz,
-            names,
-        } => setup_outputs(shared, conn, frequency_hz, names),
+        ClientPackage::SetupOutputs { frequency_hz, names } => setup_outputs(shared, conn, frequency_hz, names),
         ClientPackage::SetupInputs { names } => setup_inputs(shared, conn, names),
         ClientPackage::Start => {
             let mut st = conn.conn_state();
@@ -257,21 +221,13 @@ fn handle(shared: &Shared, conn: &Conn, p: ClientPackage, values: &mut Vec<Value
                 let Some(recipe) = st.inputs.iter().find(|r| r.id == recipe_id) else {
                     drop(st);
                     bump(&shared.stats.rtde_bad_packages);
-                    reply_text(
-                        conn,
-                        TextLevel::Error,
-                        &format!("data package for unknown input recipe {recipe_id}"),
-                    );
+                    reply_text(conn, TextLevel::Error, &format!("data package for unknown input recipe {recipe_id}"));
                     return;
                 };
                 if let Err(e) = recipe.decode_payload(&full, values) {
                     drop(st);
                     bump(&shared.stats.rtde_bad_packages);
-                    reply_text(
-                        conn,
-                        TextLevel::Error,
-                        &format!("input recipe {recipe_id}: {e}"),
-                    );
+                    reply_text(conn, TextLevel::Error, &format!("input recipe {recipe_id}: {e}"));
                     return;
                 }
                 recipe.names.clone()
@@ -289,46 +245,28 @@ fn handle(shared: &Shared, conn: &Conn, p: ClientPackage, values: &mut Vec<Value
 fn setup_outputs(shared: &Shared, conn: &Conn, frequency_hz: f64, names: Vec<String>) {
     let cycle_hz = shared.config.series.cycle_hz();
     let mut st = conn.conn_state();
-    let mut refuse = |st: MutexGuard<'_, ConnState>, why: &str, types: Vec<String>| {
+    let refuse = |st: MutexGuard<'_, ConnState>, why: &str, types: Vec<String>| {
         drop(st);
         reply_text(conn, TextLevel::Error, why);
-        reply(
-            conn,
-            &ServerPackage::SetupOutputsReply {
-                recipe_id: 0,
-                types,
-            },
-        );
+        reply(conn, &ServerPackage::SetupOutputsReply { recipe_id: 0, types });
     };
     if st.started {
         return refuse(st, "output setup while started", Vec::new());
     }
     if !(frequency_hz.is_finite() && frequency_hz > 0.0 && frequency_hz <= cycle_hz + 1e-9) {
-        return refuse(
-            st,
-            &format!("output frequency {frequency_hz} Hz out of (0, {cycle_hz}]"),
-            Vec::new(),
-        );
+        return refuse(st, &format!("output frequency {frequency_hz} Hz out of (0, {cycle_hz}]"), Vec::new());
     }
-    let resolved: Vec<Option<(OutputVar, teleop_rtde::DataType)>> = names
-        .iter()
-        .map(|n| OutputVar::resolve(n).and_then(|v| variables::output_type(n).map(|t| (v, t))))
-        .collect();
-    let types: Vec<String> = resolved
-        .iter()
-        .map(|r| {
-            r.as_ref()
-                .map_or(NOT_FOUND.to_owned(), |(_, t)| t.name().to_owned())
-        })
-        .collect();
+    let resolved: Vec<Option<(OutputVar, teleop_rtde::DataType)>> =
+        names.iter().map(|n| OutputVar::resolve(n).and_then(|v| variables::output_type(n).map(|t| (v, t)))).collect();
+    let types: Vec<String> =
+        resolved.iter().map(|r| r.as_ref().map_or(NOT_FOUND.to_owned(), |(_, t)| t.name().to_owned())).collect();
     if names.is_empty() || resolved.iter().any(Option::is_none) {
         return refuse(st, "output setup: unknown variables", types);
     }
     let Ok(id) = u8::try_from(st.outputs.len() + 1) else {
         return refuse(st, "too many output recipes", types);
     };
-    let (vars, dtypes): (Vec<OutputVar>, Vec<teleop_rtde::DataType>) =
-        resolved.into_iter().flatten().unzip();
+    let (vars, dtypes): (Vec<OutputVar>, Vec<teleop_rtde::DataType>) = resolved.into_iter().flatten().unzip();
     let recipe = match Recipe::new(id, names, dtypes) {
         Ok(r) => r,
         Err(e) => return refuse(st, &format!("output setup: {e}"), types),
@@ -336,32 +274,15 @@ fn setup_outputs(shared: &Shared, conn: &Conn, frequency_hz: f64, names: Vec<Str
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
     let every_n_cycles = (cycle_hz / frequency_hz).round().max(1.0) as u64;
     let values = Vec::with_capacity(vars.len());
-    st.outputs.push(OutputRecipe {
-        recipe,
-        vars,
-        every_n_cycles,
-        values,
-    });
+    st.outputs.push(OutputRecipe { recipe, vars, every_n_cycles, values });
     drop(st);
-    reply(
-        conn,
-        &ServerPackage::SetupOutputsReply {
-            recipe_id: id,
-            types,
-        },
-    );
+    reply(conn, &ServerPackage::SetupOutputsReply { recipe_id: id, types });
 }
 
 fn setup_inputs(shared: &Shared, conn: &Conn, names: Vec<String>) {
     if conn.conn_state().started {
         reply_text(conn, TextLevel::Error, "input setup while started");
-        reply(
-            conn,
-            &ServerPackage::SetupInputsReply {
-                recipe_id: 0,
-                types: Vec::new(),
-            },
-        );
+        reply(conn, &ServerPackage::SetupInputsReply { recipe_id: 0, types: Vec::new() });
         return;
     }
     let mut types = Vec::with_capacity(names.len());
@@ -385,21 +306,12 @@ fn setup_inputs(shared: &Shared, conn: &Conn, names: Vec<String>) {
     let mut st = conn.conn_state();
     let id = u8::try_from(st.inputs.len() + 1).ok().filter(|_| ok);
     let recipe = id.and_then(|id| {
-        let dtypes = names
-            .iter()
-            .filter_map(|n| variables::input_type(n))
-            .collect();
+        let dtypes = names.iter().filter_map(|n| variables::input_type(n)).collect();
         Recipe::new(id, names.clone(), dtypes).ok()
     });
     let Some(recipe) = recipe else {
         drop(st);
-        reply(
-            conn,
-            &ServerPackage::SetupInputsReply {
-                recipe_id: 0,
-                types,
-            },
-        );
+        reply(conn, &ServerPackage::SetupInputsReply { recipe_id: 0, types });
         return;
     };
     let id = recipe.id;
@@ -411,11 +323,5 @@ fn setup_inputs(shared: &Shared, conn: &Conn, names: Vec<String>) {
             state.registers.claim(n, conn.id);
         }
     }
-    reply(
-        conn,
-        &ServerPackage::SetupInputsReply {
-            recipe_id: id,
-            types,
-        },
-    );
+    reply(conn, &ServerPackage::SetupInputsReply { recipe_id: id, types });
 }

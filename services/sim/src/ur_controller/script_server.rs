@@ -19,10 +19,7 @@ pub(crate) fn accept(shared: &Arc<Shared>, listener: &TcpListener) {
         }
         let Ok(stream) = stream else { continue };
         let s = shared.clone();
-        if let Err(e) = std::thread::Builder::new()
-            .name("ur-script-conn".into())
-            .spawn(move || serve(&s, stream))
-        {
+        if let Err(e) = std::thread::Builder::new().name("ur-script-conn".into()).spawn(move || serve(&s, stream)) {
             tracing::warn!("script port: cannot serve a client: {e}");
         }
     }
@@ -56,12 +53,7 @@ fn serve(shared: &Shared, mut stream: TcpStream) {
         match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => raw.extend_from_slice(&buf[..n]),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
-                ) =>
-            {
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => {
                 continue;
             }
             Err(_) => break,
@@ -71,9 +63,7 @@ fn serve(shared: &Shared, mut stream: TcpStream) {
             Ok(s) => s.len(),
             Err(e) if e.error_len().is_none() => e.valid_up_to(),
             Err(_) => {
-                shared
-                    .state()
-                    .log("script port: text is not UTF-8; connection closed".into());
+                shared.state().log("script port: text is not UTF-8; connection closed".into());
                 break;
             }
         };
@@ -95,9 +85,7 @@ fn serve(shared: &Shared, mut stream: TcpStream) {
             text.drain(..end);
         }
         if text.len() > MAX_SCRIPT_BYTES {
-            shared
-                .state()
-                .log("script port: program text too long; connection closed".into());
+            shared.state().log("script port: program text too long; connection closed".into());
             break;
         }
     }

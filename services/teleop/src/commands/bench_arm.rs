@@ -24,11 +24,7 @@ fn percentile(sorted: &[i64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
-    #[allow(
-        clippy::cast_possible_truncation,
-        clippy::cast_sign_loss,
-        clippy::cast_precision_loss
-    )]
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
     let i = ((sorted.len() - 1) as f64 * p).round() as usize;
     #[allow(clippy::cast_precision_loss)]
     let v = sorted[i] as f64;
@@ -38,11 +34,7 @@ fn percentile(sorted: &[i64], p: f64) -> f64 {
 pub fn run(args: BenchArmArgs) -> anyhow::Result<()> {
     runtime::init_tracing();
     let rt = runtime::build_runtime()?;
-    let series = if args.e_series {
-        Series::ESeries
-    } else {
-        Series::Cb3
-    };
+    let series = if args.e_series { Series::ESeries } else { Series::Cb3 };
     println!(
         "bench arm: {} runs of {:.0} s, leader commands at {:.0} Hz, {:?} controller ({:.0} Hz) on {} (the machine may be loaded: figures are noisy)",
         args.runs,
@@ -58,11 +50,7 @@ pub fn run(args: BenchArmArgs) -> anyhow::Result<()> {
         let (lat, sent, commands) = rt.block_on(one_run(&args, series))?;
         let mut sorted = lat.clone();
         sorted.sort_unstable();
-        let (p50, p99, max) = (
-            percentile(&sorted, 0.5),
-            percentile(&sorted, 0.99),
-            percentile(&sorted, 1.0),
-        );
+        let (p50, p99, max) = (percentile(&sorted, 0.5), percentile(&sorted, 0.99), percentile(&sorted, 1.0));
         println!(
             "  run {}: {} commands, {} servo targets sent, {} with a command stamp: p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms",
             run + 1,
@@ -92,12 +80,8 @@ async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64
         series,
         ..UrControllerConfig::default()
     };
-    let twin_cfg = TwinServiceConfig {
-        controller,
-        ..TwinServiceConfig::default()
-    };
-    let (runner, ctrl) =
-        TwinService::start(&twin_cfg).map_err(|e| anyhow::anyhow!("starting the twin: {e}"))?;
+    let twin_cfg = TwinServiceConfig { controller, ..TwinServiceConfig::default() };
+    let (runner, ctrl) = TwinService::start(&twin_cfg).map_err(|e| anyhow::anyhow!("starting the twin: {e}"))?;
     let port = free_loopback_port()?;
     let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await?;
     let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await?;
@@ -106,20 +90,11 @@ async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64
     let mut full = model.reference_configuration();
     full[..6].copy_from_slice(&q);
     let mut poses = model.new_poses();
-    model
-        .forward_kinematics(&full, &mut poses)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let start = *poses.get(
-        model
-            .frame(names::HAND_TCP)
-            .map_err(|e| anyhow::anyhow!("{e}"))?,
-    );
+    model.forward_kinematics(&full, &mut poses).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let start = *poses.get(model.frame(names::HAND_TCP).map_err(|e| anyhow::anyhow!("{e}"))?);
     let mut cfg = ArmControlConfig {
         robot: Robot::Twin,
-        driver: Ur5DriverConfig {
-            host: args.address.clone(),
-            ..Ur5DriverConfig::default()
-        },
+        driver: Ur5DriverConfig { host: args.address.clone(), ..Ur5DriverConfig::default() },
         ..ArmControlConfig::default()
     };
     for i in 0..3 {
@@ -131,16 +106,11 @@ async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64
     let driver_rx = service.driver_handle();
     let shutdown = Shutdown::new();
     let task = tokio::spawn(service.run(follower.clone(), shutdown.clone()));
-    let driver = tokio::time::timeout(Duration::from_secs(60), driver_rx)
-        .await
-        .context("driver start")?
-        .context("driver")?;
+    let driver =
+        tokio::time::timeout(Duration::from_secs(60), driver_rx).await.context("driver start")?.context("driver")?;
     let t0 = Instant::now();
     while !driver.is_ready() {
-        anyhow::ensure!(
-            t0.elapsed() < Duration::from_secs(60),
-            "the driver did not become ready"
-        );
+        anyhow::ensure!(t0.elapsed() < Duration::from_secs(60), "the driver did not become ready");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let publisher = leader.publisher(&keys::ARM_COMMAND, "operator").await?;
@@ -157,18 +127,10 @@ async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64
         // A 3 cm circle at 0.1 m/s, entered smoothly.
         let w = 0.1 / 0.03;
         let ramp = (t / 1.0).min(1.0);
-        let d = Vector3::new(
-            0.03 * ramp * ((w * t).cos() - 1.0),
-            0.03 * ramp * (w * t).sin(),
-            0.0,
-        );
+        let d = Vector3::new(0.03 * ramp * ((w * t).cos() - 1.0), 0.03 * ramp * (w * t).sin(), 0.0);
         let mut target = start;
         target.translation.vector += d;
-        let mut msg = v1::ArmCommand {
-            target_pose: Some(convert::pose(&target)),
-            enable: true,
-            ..Default::default()
-        };
+        let mut msg = v1::ArmCommand { target_pose: Some(convert::pose(&target)), enable: true, ..Default::default() };
         publisher.put(&mut msg).await?;
         if t < warmup {
             let _ = driver.take_latencies_ns();
