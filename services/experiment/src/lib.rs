@@ -1,0 +1,26 @@
+//! # teleop-experiment: the paper's blind pick-and-place trial
+//!
+//! What it owns: the scoring of a trial from the twin's ground truth ([`scoring`]: position
+//! error d, orientation error α modulo the box's symmetry, completion time, failure), the
+//! trial protocol ([`protocol`]: phase 1 exploration of the red hemisphere, the 20 s green
+//! refinement countdown, the 2 min blue pick-and-place countdown, scoring, scene reset), the
+//! schedules of the paper's experiment ([`schedule`]) and the trials file written in the
+//! schema of `teleop-analysis` ([`trials_csv`]).
+//!
+//! What it must never do: let the truth reach the operator. The ground truth is read on the
+//! follower site only, by the scorer; the operator's side gets phases, timers and the target
+//! marker (what the paper's VR scene shows) and nothing about where the object really is.
+
+pub mod error;
+pub mod protocol;
+pub mod runner;
+pub mod schedule;
+pub mod scoring;
+pub mod scripted_operator;
+pub mod service;
+pub mod trials_csv;
+pub mod twin_trial;
+
+pub use error::ExperimentError;
+pub use schedule::{Schedule, ScheduledTrial};
+pub use scoring::{Failure, PlacedState, Score, ScoringConfig};
