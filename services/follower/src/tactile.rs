@@ -5,12 +5,14 @@
 //!
 //! When the stream stops (silent, closed, or only garbage for the driver's stale time) the
 //! finger forces go out as zero with `stale` set, at `stale_rate_hz`, until frames return: the
-//! glove renders nothing rather than the last touch.
+//! glove renders nothing rather than the last touch. The same happens while the hand reports
+//! `DISCONNECTED` (its CAN position stream is lost, so its motors get no torque): the glove
+//! must not render a grip the robot no longer controls.
 
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
-use teleop_bus::{Bus, Publisher, Service, Shutdown, health::HealthReporter, keys, service::ServiceError};
+use teleop_bus::{Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, service::ServiceError};
 use teleop_msgs::v1;
 use teleop_tactile::{FINGERS, Processed, TactileDriver, TactileDriverConfig, TactileEvent};
 use tokio::sync::mpsc;
@@ -114,6 +116,8 @@ impl Service for TactileService {
         let mut health = HealthReporter::new(&bus, SERVICE).await?;
         let frames = bus.publisher(&keys::TACTILE_FRAMES, SERVICE).await?;
         let forces = bus.publisher(&keys::FINGER_FORCES, SERVICE).await?;
+        let hand_states = bus.subscriber(&keys::HAND_STATE, SubscribeOptions::latest()).await?;
+        let mut hand_lost = false;
         let (tx, mut rx) = mpsc::channel(64);
         let driver_stop = shutdown.child();
         let driver_task = {
@@ -133,8 +137,12 @@ impl Service for TactileService {
                     None => break,
                     Some(TactileEvent::Frame(p)) => {
                         stale = false;
+                        if let Some(h) = hand_states.latest() {
+                            hand_lost = h.mode == v1::HandMode::Disconnected as i32;
+                        }
                         put(&frames, frame_message(&p), &mut publish_errors).await;
-                        put(&forces, forces_message(&p), &mut publish_errors).await;
+                        let msg = if hand_lost { stale_message() } else { forces_message(&p) };
+                        put(&forces, msg, &mut publish_errors).await;
                     }
                     Some(TactileEvent::Stale) => {
                         stale = true;
@@ -151,6 +159,7 @@ impl Service for TactileService {
                 _ = stale_tick.tick(), if stale => put(&forces, stale_message(), &mut publish_errors).await,
                 _ = health_tick.tick() => {
                     let (state, issues) = match (connected, stale) {
+                        (true, false) if hand_lost => (v1::HealthState::Warn, vec!["hand disconnected: finger forces are zero".to_owned()]),
                         (true, false) => (v1::HealthState::Ok, Vec::new()),
                         (true, true) => (v1::HealthState::Error, vec!["tactile stream stale: finger forces are zero".to_owned()]),
                         (false, _) => (v1::HealthState::Error, vec![format!("no tactile server at {}", self.cfg.driver.url)]),
