@@ -125,12 +125,11 @@ pub fn parse_safetymode(reply: &str) -> Result<i32, RtdeError> {
 pub fn parse_polyscope_version(reply: &str) -> Result<(u32, u32, u32, u32), RtdeError> {
     for word in reply.split_whitespace() {
         let parts: Vec<&str> = word.split('.').collect();
-        if parts.len() == 4 {
-            if let (Ok(a), Ok(b), Ok(c), Ok(d)) =
+        if parts.len() == 4
+            && let (Ok(a), Ok(b), Ok(c), Ok(d)) =
                 (parts[0].parse(), parts[1].parse(), parts[2].parse(), parts[3].parse())
-            {
-                return Ok((a, b, c, d));
-            }
+        {
+            return Ok((a, b, c, d));
         }
     }
     Err(RtdeError::BadDashboardReply(reply.to_owned()))

@@ -572,7 +572,7 @@ mod tests {
         d.push(&[0, 1, b'S']);
         assert!(d.next_frame().is_err_and(|e| e.fatal));
         let mut d = FrameDecoder::new(64);
-        let mut big = vec![0u8; 100];
+        let mut big = [0u8; 100];
         big[..3].copy_from_slice(&[0, 100, b'U']);
         d.push(&big[..50]);
         assert!(d.next_frame().is_err_and(|e| !e.fatal && matches!(e.error, RtdeError::TooLarge { size: 100, .. })));

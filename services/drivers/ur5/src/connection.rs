@@ -11,7 +11,7 @@ use teleop_rtde::{ClientPackage, FrameDecoder, Recipe, ServerPackage, Value};
 
 use crate::error::DriverError;
 use crate::script::REGISTER_OFFSET;
-use crate::state::RobotState;
+use crate::state::{ControllerVersion, RobotState};
 use crate::{ServoParams, Ur5DriverConfig};
 
 const OUTPUTS: [&str; 11] = [
@@ -85,7 +85,7 @@ pub(crate) struct Session {
     none: Recipe,
     values: Vec<Value>,
     out: Vec<u8>,
-    pub version: (u32, u32, u32, u32),
+    pub version: ControllerVersion,
     pub frequency_hz: f64,
     pub packages: u64,
     /// Protocol errors seen on this session (skipped packages, text messages of level error).

@@ -10,6 +10,7 @@ use teleop_rtde::dashboard;
 use crate::Ur5DriverConfig;
 use crate::connection::resolve;
 use crate::error::DriverError;
+use crate::state::ControllerVersion;
 
 pub(crate) struct Dashboard {
     reader: BufReader<TcpStream>,
@@ -46,7 +47,7 @@ impl Dashboard {
     }
 
     /// (version, robot mode, safety mode).
-    pub(crate) fn status(&mut self) -> Result<((u32, u32, u32, u32), i32, i32), DriverError> {
+    pub(crate) fn status(&mut self) -> Result<(ControllerVersion, i32, i32), DriverError> {
         let version = dashboard::parse_polyscope_version(&self.ask("PolyscopeVersion")?)?;
         let robot = dashboard::parse_robotmode(&self.ask("robotmode")?)?;
         let safety = dashboard::parse_safetymode(&self.ask("safetymode")?)?;

@@ -11,7 +11,7 @@ use tokio::sync::{mpsc, watch};
 use crate::connection::{Command, CommandWriter, Session, upload_program};
 use crate::dashboard::Dashboard;
 use crate::error::DriverError;
-use crate::state::{DriverEvent, RobotState};
+use crate::state::{ControllerVersion, DriverEvent, RobotState};
 use crate::{Ur5DriverConfig, script};
 
 fn now_ns() -> i64 {
@@ -293,7 +293,7 @@ fn run(inner: &Inner) {
     }
 }
 
-fn open(inner: &Inner) -> Result<(Session, (u32, u32, u32, u32)), DriverError> {
+fn open(inner: &Inner) -> Result<(Session, ControllerVersion), DriverError> {
     let cfg = &inner.config;
     if cfg.use_dashboard {
         let (_, robot, safety) = Dashboard::connect(cfg)?.status()?;

@@ -30,4 +30,4 @@ mod state;
 pub use config::{ServoParams, Ur5DriverConfig};
 pub use driver::{DriverStats, Ur5Driver};
 pub use error::DriverError;
-pub use state::{DriverEvent, RobotState};
+pub use state::{ControllerVersion, DriverEvent, RobotState};

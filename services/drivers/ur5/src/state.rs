@@ -2,6 +2,9 @@ use std::time::Instant;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
+/// The controller's software version: major, minor, bugfix, build.
+pub type ControllerVersion = (u32, u32, u32, u32);
+
 /// What the controller reported in its latest data package.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotState {
@@ -55,7 +58,7 @@ impl RobotState {
 pub enum DriverEvent {
     /// First connection: the controller's software version.
     Connected {
-        version: (u32, u32, u32, u32),
+        version: ControllerVersion,
         frequency_hz: f64,
     },
     /// The connection was lost (or could not be made).
