@@ -21,6 +21,11 @@ pub enum Command {
     Run(RunArgs),
     /// Print a live table of links and streams, from the sites' monitors.
     Latency(LatencyArgs),
+    /// Run a site's zenoh router from its json5 file (what the zenohd container runs), for
+    /// hosts without containers.
+    Router(RouterArgs),
+    /// Exit 0 when the named services (`<site>/<service>`) are alive on the bus (health checks).
+    Alive(AliveArgs),
     /// Run the digital twin of the follower site alone (or benchmark it with --bench).
     Sim(SimArgs),
     /// GP shape tools (offline reconstruction from a contacts file).
@@ -103,6 +108,34 @@ pub struct SessionArgs {
     /// Enable multicast scouting (off by default).
     #[arg(long)]
     pub multicast_scouting: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct AliveArgs {
+    #[command(flatten)]
+    pub session: SessionArgs,
+    /// Services that must be alive, e.g. leader/monitor follower/arm.
+    #[arg(required = true)]
+    pub services: Vec<String>,
+    /// How long to collect liveliness replies.
+    #[arg(long, default_value_t = 3.0)]
+    pub timeout_s: f64,
+}
+
+#[derive(Debug, Args)]
+pub struct RouterArgs {
+    /// The router's zenoh json5 file (e.g. deploy/leader/zenoh/router.json5).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Replace the file's listen endpoints (repeatable).
+    #[arg(short = 'l', long = "listen")]
+    pub listen: Vec<String>,
+    /// Replace the file's connect endpoints (repeatable), e.g. tls/leader.example.org:7448.
+    #[arg(short = 'e', long = "connect")]
+    pub connect: Vec<String>,
+    /// Stop after this many seconds (default: run until Ctrl-C or SIGTERM).
+    #[arg(long)]
+    pub duration: Option<f64>,
 }
 
 #[derive(Debug, Args)]

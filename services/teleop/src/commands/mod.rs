@@ -1,5 +1,6 @@
 //! One module per subcommand. Each exposes `run(args)`; this module only dispatches.
 
+mod alive;
 mod bench_arm;
 mod bench_gp;
 mod bench_latency;
@@ -13,6 +14,7 @@ mod latency;
 mod record;
 mod replay;
 mod report;
+mod router;
 mod sim;
 mod site;
 mod up;
@@ -25,6 +27,8 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Up(args) => up::run_up(args),
         Command::Run(args) => up::run_one(args),
         Command::Latency(args) => latency::run(args),
+        Command::Router(args) => router::run(args),
+        Command::Alive(args) => alive::run(args),
         Command::Sim(args) => sim::run(args),
         Command::Gp(cmd) => gp::run(cmd),
         Command::Record(args) => record::run(args),
