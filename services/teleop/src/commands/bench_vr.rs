@@ -117,7 +117,17 @@ pub fn run(args: BenchVrArgs) -> anyhow::Result<()> {
                         .wait_for(Duration::from_secs(10), |f| matches!(f, ServerFrame::Mesh(x) if x.revision == r).then(now_ns))
                         .await
                         .map_err(|e| anyhow::anyhow!("mesh {r}: {e}"))?;
-                    let timing = hub.take_mesh_timings().into_iter().find(|t| t.revision == r).context("bridge timing")?;
+                    // The page can hold the frame before the bridge's sender has recorded
+                    // that it finished sending it: give the record a moment to land.
+                    let mut timing = None;
+                    for _ in 0..200 {
+                        timing = hub.take_mesh_timings().into_iter().find(|t| t.revision == r);
+                        if timing.is_some() {
+                            break;
+                        }
+                        tokio::time::sleep(Duration::from_millis(5)).await;
+                    }
+                    let timing = timing.with_context(|| format!("the bridge recorded no send time for mesh {r}"))?;
                     if block == 0 && k < warmup {
                         continue;
                     }
