@@ -50,6 +50,8 @@ fn glove(closed: f64) -> Vec<f64> {
 struct Rig {
     runner: Option<Runner>,
     controller: Option<UrController>,
+    /// Sim time the arm started towards the box.
+    arm_start_s: f64,
     allegro: AllegroEmulator,
     xela: XelaEmulator,
     follower: Bus,
@@ -117,7 +119,9 @@ impl Rig {
             tokio::spawn(gp.run(follower.clone(), shutdown.clone())),
         ];
         let stop_helpers = Arc::new(AtomicBool::new(false));
-        let arm_task = tokio::spawn(place_arm(runner.twin().clone(), follower.clone(), Arc::clone(&stop_helpers)));
+        let arm_start_s = runner.twin().with(|t| t.time_s());
+        let arm_task =
+            tokio::spawn(place_arm(runner.twin().clone(), arm_start_s, follower.clone(), Arc::clone(&stop_helpers)));
         let glove_closed = Arc::new(std::sync::Mutex::new(0.0));
         let commanding = Arc::new(AtomicBool::new(true));
         let command_task = tokio::spawn(send_commands(
@@ -129,6 +133,7 @@ impl Rig {
         Rig {
             runner: Some(runner),
             controller: Some(controller),
+            arm_start_s,
             allegro,
             xela,
             follower,
@@ -159,13 +164,24 @@ impl Rig {
 
     /// Waits until a hand state in `mode` reaches the leader.
     async fn wait_mode(&self, states: &Subscriber<v1::HandState>, mode: v1::HandMode) -> v1::HandState {
+        self.wait_change(states, mode).await.1
+    }
+
+    /// Waits until a hand state in `mode` reaches the leader; also returns the state before it.
+    async fn wait_change(
+        &self,
+        states: &Subscriber<v1::HandState>,
+        mode: v1::HandMode,
+    ) -> (Option<v1::HandState>, v1::HandState) {
         let t0 = Instant::now();
+        let mut before = None;
         loop {
             assert!(t0.elapsed() < WAIT, "hand never reached {mode:?}");
-            if let Ok(s) = states.recv_timeout(Duration::from_secs(1)).await
-                && s.mode == mode as i32
-            {
-                return s;
+            if let Ok(s) = states.recv_timeout(Duration::from_secs(1)).await {
+                if s.mode == mode as i32 {
+                    return (before, s);
+                }
+                before = Some(s);
             }
         }
     }
@@ -173,14 +189,15 @@ impl Rig {
     /// Closes the hand on the box once the arm is there (sim time past approach + descent).
     async fn grasp(&self) {
         let t0 = Instant::now();
-        while self.twin().with(|t| t.time_s()) < ARM_SETTLED_S {
+        while self.twin().with(|t| t.time_s()) < self.arm_start_s + ARM_SETTLED_S {
             assert!(t0.elapsed() < WAIT, "the twin did not run to the grasp pose");
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        // Close over about a second of wall time, as an operator's hand would.
-        for k in 1..=20 {
-            self.set_glove(f64::from(k) / 20.0);
-            tokio::time::sleep(Duration::from_millis(50)).await;
+        // Close slowly (about 4 s of wall time): a contact is placed with the newest measured
+        // posture, which on a loaded machine may lag the reading by tens of milliseconds.
+        for k in 1..=40 {
+            self.set_glove(f64::from(k) / 40.0);
+            tokio::time::sleep(Duration::from_millis(100)).await;
         }
     }
 
@@ -212,15 +229,14 @@ impl Rig {
     }
 }
 
-/// Sim time by which the arm is at the grasp pose (approach 2.5 s + descent 1.5 s + settling).
+/// Sim time after the start by which the arm is at the grasp pose (approach 2.5 s + descent 1.5 s + settling).
 const ARM_SETTLED_S: f64 = 4.6;
 
 /// Moves the arm over the box along the scripted grasp's waypoints (home → approach → grasp)
 /// on the twin's clock, and publishes its measured joints as arm control does.
-async fn place_arm(twin: SharedTwin, bus: Bus, stop: Arc<AtomicBool>) {
+async fn place_arm(twin: SharedTwin, t_start: f64, bus: Bus, stop: Arc<AtomicBool>) {
     let script = twin.with(|t| GraspScript::new(t)).expect("grasp plan");
     let [home, approach, grasp, _] = script.waypoints();
-    let t_start = twin.with(|t| t.time_s());
     let publisher = bus.publisher(&keys::ARM_STATE, "arm").await.expect("arm state publisher");
     let mut tick = tokio::time::interval(Duration::from_millis(8));
     let smooth = |s: f64| {
@@ -262,6 +278,32 @@ async fn send_commands(bus: Bus, closed: Arc<std::sync::Mutex<f64>>, on: Arc<Ato
     }
 }
 
+/// The twin's ground truth sampled against the wall clock (the clock of the tactile readings'
+/// stamps), so that a contact is compared with the box where it was at that reading.
+struct TruthHistory {
+    samples: Arc<std::sync::Mutex<Vec<(i64, teleop_sim::GroundTruth)>>>,
+}
+
+impl TruthHistory {
+    fn record(twin: SharedTwin, stop: Arc<AtomicBool>) -> Self {
+        let samples = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let out = Arc::clone(&samples);
+        std::thread::spawn(move || {
+            while !stop.load(Relaxed) {
+                let gt = twin.with(|t| t.ground_truth());
+                out.lock().expect("lock").push((teleop_bus::now_ns(), gt));
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        });
+        Self { samples }
+    }
+
+    fn at(&self, stamp_ns: i64) -> teleop_sim::GroundTruth {
+        let samples = self.samples.lock().expect("lock");
+        samples.iter().min_by_key(|(t, _)| (t - stamp_ns).abs()).map(|(_, g)| g.clone()).expect("ground truth recorded")
+    }
+}
+
 /// Distance from `p` to the surface of the box (pose, full size), m.
 fn box_surface_distance(gt: &teleop_sim::GroundTruth, p: &Vector3<f64>) -> f64 {
     let local = gt.object_pose.inverse_transform_point(&Point3::from(*p));
@@ -280,6 +322,7 @@ async fn finger_commands_close_the_hand_on_the_box_and_contacts_reach_the_gp() {
     let forces =
         rig.leader.subscriber(&keys::FINGER_FORCES, SubscribeOptions::default().queue(10_000)).await.expect("forces");
     let states = rig.hand_states().await;
+    let truth = TruthHistory::record(rig.twin().clone(), Arc::clone(&rig.stop_helpers));
     rig.wait_mode(&states, v1::HandMode::Running).await;
     rig.grasp().await;
 
@@ -292,8 +335,10 @@ async fn finger_commands_close_the_hand_on_the_box_and_contacts_reach_the_gp() {
             break;
         }
         if let Ok(msg) = contacts.recv_timeout(Duration::from_secs(1)).await {
-            let gt = rig.twin().with(|t| t.ground_truth());
             for p in msg.points {
+                // The box where it was when the touching reading was taken (it moves while
+                // the fingers close on it).
+                let gt = truth.at(p.stamp_ns);
                 let v = p.position_m.as_ref().expect("position");
                 let d = box_surface_distance(&gt, &Vector3::new(v.x, v.y, v.z));
                 points.push((p, d));
@@ -304,6 +349,7 @@ async fn finger_commands_close_the_hand_on_the_box_and_contacts_reach_the_gp() {
     let report: Vec<String> =
         points.iter().map(|(p, d)| format!("finger {} taxel {} at {:.1} mm", p.finger, p.taxel, d * 1e3)).collect();
     assert!(points.len() >= 4 && fingers.len() >= 2, "contacts from at least two fingers: {report:?}");
+    eprintln!("contacts vs the box's true surface: {report:?}");
     for (p, d) in &points {
         assert!(
             *d <= 0.005,
@@ -357,10 +403,12 @@ async fn commands_stop_hold_then_relax_to_the_safe_torque() {
     rig.wait_mode(&states, v1::HandMode::Running).await;
     rig.set_glove(0.6);
     tokio::time::sleep(Duration::from_secs(2)).await;
-    let running = rig.wait_mode(&states, v1::HandMode::Running).await;
+    rig.wait_mode(&states, v1::HandMode::Running).await;
 
     rig.commanding.store(false, Relaxed);
-    let held = rig.wait_mode(&states, v1::HandMode::Holding).await;
+    let (running, held) = rig.wait_change(&states, v1::HandMode::Holding).await;
+    let running = running.expect("a state before holding");
+    assert_eq!(running.mode, v1::HandMode::Running as i32);
     assert_eq!(held.joint_targets_rad.len(), 16);
     let drift =
         held.joint_targets_rad.iter().zip(&running.joint_targets_rad).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
