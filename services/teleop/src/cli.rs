@@ -174,6 +174,22 @@ pub enum BenchCommand {
     /// Arm path on the twin: latency from a leader pose command to the servoJ target leaving
     /// the UR5 driver (through arm control's IK and safety), p50/p99.
     Arm(BenchArmArgs),
+    /// Tactile path on the twin: latency from a taxel reading at the twin's XELA emulation to
+    /// the per-finger force message on the leader's bus, p50/p99, beside the driver alone.
+    Hand(BenchHandArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchHandArgs {
+    /// Seconds of streaming per run (simulated time runs at real time).
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// XELA frame rate of the twin's fingertips (Hz).
+    #[arg(long, default_value_t = 100.0)]
+    pub rate: f64,
+    /// Repetitions of the whole measurement.
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
 }
 
 #[derive(Debug, Args)]

@@ -47,6 +47,15 @@ pub struct SiteConfig {
     /// Follower: the digital twin service (scene, seed, speed, UR controller emulation).
     #[serde(default)]
     pub twin: teleop_sim::ur_controller::service::TwinServiceConfig,
+    /// Follower: hand control (calibration table, watchdog) and its Allegro driver.
+    #[serde(default)]
+    pub hand: teleop_follower::hand_control::HandControlConfig,
+    /// Follower: the tactile driver (XELA client, offsets, calibration, contact hysteresis).
+    #[serde(default)]
+    pub tactile: teleop_follower::tactile::TactileServiceConfig,
+    /// Follower: the contact detector (spacing, robot base, skin offset).
+    #[serde(default)]
+    pub contacts: teleop_follower::contact_detector::ContactDetectorConfig,
     /// Either site: the MCAP recorder (output directory, flush interval, compression, URDF),
     /// used where `services` lists "recorder".
     #[serde(default)]
@@ -66,6 +75,9 @@ impl Default for SiteConfig {
             gp: teleop_follower::gp_estimator::GpEstimatorConfig::default(),
             arm: teleop_follower::arm_control::ArmControlConfig::default(),
             twin: teleop_sim::ur_controller::service::TwinServiceConfig::default(),
+            hand: teleop_follower::hand_control::HandControlConfig::default(),
+            tactile: teleop_follower::tactile::TactileServiceConfig::default(),
+            contacts: teleop_follower::contact_detector::ContactDetectorConfig::default(),
             recorder: teleop_recorder::RecorderConfig::default(),
         }
     }

@@ -2,6 +2,7 @@
 
 mod alive;
 mod bench_arm;
+mod bench_hand;
 mod bench_gp;
 mod bench_latency;
 mod bench_recorder;
@@ -43,6 +44,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
             BenchCommand::Fk(args) => bench_kinematics::run_fk(args),
             BenchCommand::Ik(args) => bench_kinematics::run_ik(args),
             BenchCommand::Arm(args) => bench_arm::run(args),
+            BenchCommand::Hand(args) => bench_hand::run(args),
         },
     }
 }

@@ -29,10 +29,31 @@ pub fn known_services(site: Site) -> Vec<&'static str> {
         // emulation: chosen per deployment (`services = [..., "twin", "arm"]`).
         known.push(teleop_follower::arm_control::SERVICE);
         known.push(teleop_sim::ur_controller::service::SERVICE);
+        // The hand (Allegro driver behind hand control), the tactile driver and the contact
+        // detector.
+        known.push(teleop_follower::hand_control::SERVICE);
+        known.push(teleop_follower::tactile::SERVICE);
+        known.push(teleop_follower::contact_detector::SERVICE);
     }
     // Not started by default: recording is a choice, made per site in `services`.
     known.push(teleop_recorder::SERVICE);
     known
+}
+
+/// What `teleop up` starts on a site whose configuration lists no services: the defaults and,
+/// on the follower, the robot's services (arm, hand, tactile, contacts), with the twin first
+/// when `[follower.arm] robot = "twin"`.
+pub fn configured_services(site: Site, config: &SiteConfig) -> Vec<String> {
+    let mut names: Vec<String> = default_services(site).into_iter().map(str::to_owned).collect();
+    if site == Site::Follower {
+        if config.arm.robot == teleop_follower::arm_control::Robot::Twin {
+            names.push(teleop_sim::ur_controller::service::SERVICE.to_owned());
+        }
+        for s in [teleop_follower::arm_control::SERVICE, teleop_follower::hand_control::SERVICE, teleop_follower::tactile::SERVICE, teleop_follower::contact_detector::SERVICE] {
+            names.push(s.to_owned());
+        }
+    }
+    names
 }
 
 /// Checks that every name is a service of `site`.
@@ -98,6 +119,21 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
             teleop_sim::ur_controller::service::SERVICE if site == Site::Follower => {
                 spawn(&mut tasks, teleop_sim::ur_controller::service::TwinService::new(config.twin.clone()), &bus, shutdown);
             }
+            teleop_follower::hand_control::SERVICE if site == Site::Follower => {
+                let service = teleop_follower::hand_control::HandService::new(hand_config(config))
+                    .map_err(|e| anyhow::anyhow!("[follower.hand] configuration: {e}"))?;
+                spawn(&mut tasks, service, &bus, shutdown);
+            }
+            teleop_follower::tactile::SERVICE if site == Site::Follower => {
+                let service = teleop_follower::tactile::TactileService::new(tactile_config(config))
+                    .map_err(|e| anyhow::anyhow!("[follower.tactile] configuration: {e}"))?;
+                spawn(&mut tasks, service, &bus, shutdown);
+            }
+            teleop_follower::contact_detector::SERVICE if site == Site::Follower => {
+                let service = teleop_follower::contact_detector::ContactDetectorService::new(config.contacts.clone())
+                    .map_err(|e| anyhow::anyhow!("[follower.contacts] configuration: {e}"))?;
+                spawn(&mut tasks, service, &bus, shutdown);
+            }
             "gp" if site == Site::Follower => {
                 let service = teleop_follower::gp_estimator::GpEstimatorService::new(config.gp.clone())
                     .map_err(|e| anyhow::anyhow!("[follower.gp] configuration: {e}"))?;
@@ -132,6 +168,31 @@ pub fn arm_config(config: &SiteConfig) -> teleop_follower::arm_control::ArmContr
         arm.driver.dashboard_port = c.dashboard_port;
     }
     arm
+}
+
+/// Hand control's configuration; with `robot = "twin"` its Allegro driver reaches the twin's
+/// emulated hand (the socketcand server of `[follower.twin.allegro]`).
+pub fn hand_config(config: &SiteConfig) -> teleop_follower::hand_control::HandControlConfig {
+    let mut hand = config.hand.clone();
+    if config.arm.robot == teleop_follower::arm_control::Robot::Twin {
+        let a = &config.twin.allegro;
+        let connect_timeout_ms = match &hand.driver.can {
+            teleop_allegro::TransportConfig::Socketcand { connect_timeout_ms, .. } => *connect_timeout_ms,
+            teleop_allegro::TransportConfig::Socketcan { .. } => 2000,
+        };
+        hand.driver.can = teleop_allegro::TransportConfig::Socketcand { address: a.listen.clone(), channel: a.channel.clone(), connect_timeout_ms };
+        hand.driver.hand_id = a.hand_id;
+    }
+    hand
+}
+
+/// The tactile driver's configuration; with `robot = "twin"` it reads the twin's XELA server.
+pub fn tactile_config(config: &SiteConfig) -> teleop_follower::tactile::TactileServiceConfig {
+    let mut tactile = config.tactile.clone();
+    if config.arm.robot == teleop_follower::arm_control::Robot::Twin {
+        tactile.driver.url = format!("ws://{}", config.twin.xela.listen);
+    }
+    tactile
 }
 
 /// The leader's services: the operator mapping and the haptic rendering share their

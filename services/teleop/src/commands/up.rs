@@ -34,6 +34,7 @@ async fn run_sites(config: TeleopConfig, which: Vec<Site>, only: Option<String>,
         let bus = Bus::open(site, &site_cfg.bus).await.with_context(|| format!("opening the {site} bus"))?;
         let names = match &only {
             Some(name) => vec![name.clone()],
+            None if site_cfg.services.is_empty() => site::configured_services(site, site_cfg),
             None => site_cfg.services.clone(),
         };
         let r = site::start(site, site_cfg, bus, &names, &shutdown)?;
