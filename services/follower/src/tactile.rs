@@ -12,7 +12,9 @@
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
-use teleop_bus::{Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, service::ServiceError};
+use teleop_bus::{
+    Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, service::ServiceError,
+};
 use teleop_msgs::v1;
 use teleop_tactile::{FINGERS, Processed, TactileDriver, TactileDriverConfig, TactileEvent};
 use tokio::sync::mpsc;
@@ -80,7 +82,13 @@ pub fn forces_message(p: &Processed) -> v1::FingerForces {
 }
 
 fn stale_message() -> v1::FingerForces {
-    v1::FingerForces { header: None, normal_force_n: vec![0.0; FINGERS], in_contact: vec![false; FINGERS], stale: true, energy_j: Vec::new() }
+    v1::FingerForces {
+        header: None,
+        normal_force_n: vec![0.0; FINGERS],
+        in_contact: vec![false; FINGERS],
+        stale: true,
+        energy_j: Vec::new(),
+    }
 }
 
 #[derive(Debug)]
