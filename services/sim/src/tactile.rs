@@ -142,20 +142,13 @@ impl FingertipLayout {
                 // Arc length u along the pad's y, wrapped on the cylinder.
                 let angle = u / curvature_radius_m;
                 let local = Isometry3::new(
-                    Vector3::new(
-                        v,
-                        curvature_radius_m * angle.sin(),
-                        curvature_radius_m * (angle.cos() - 1.0),
-                    ),
+                    Vector3::new(v, curvature_radius_m * angle.sin(), curvature_radius_m * (angle.cos() - 1.0)),
                     Vector3::new(-angle, 0.0, 0.0),
                 );
                 taxels.push(pad * local);
             }
         }
-        Self {
-            name: name.to_owned(),
-            taxels,
-        }
+        Self { name: name.to_owned(), taxels }
     }
 }
 
@@ -196,10 +189,7 @@ pub struct TactileArray {
 
 impl std::fmt::Debug for TactileArray {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("TactileArray")
-            .field("layout", &self.config.layout)
-            .field("tips", &self.tips.len())
-            .finish()
+        f.debug_struct("TactileArray").field("layout", &self.config.layout).field("tips", &self.tips.len()).finish()
     }
 }
 
@@ -219,11 +209,7 @@ impl TactileArray {
             rng: ChaCha8Rng::seed_from_u64(seed),
             accumulated_steps: 0,
             next_sample_s: 0.0,
-            sample: TactileSample {
-                time_s: 0.0,
-                index: 0,
-                fingertips: Vec::new(),
-            },
+            sample: TactileSample { time_s: 0.0, index: 0, fingertips: Vec::new() },
         };
         a.tips = layouts
             .iter()
@@ -254,8 +240,7 @@ impl TactileArray {
         for (_, taxels) in &mut self.tips {
             for t in taxels.iter_mut() {
                 for axis in 0..3 {
-                    t.rest[axis] = self.config.rest_counts[axis]
-                        + spread * (2.0 * self.rng.random::<f64>() - 1.0);
+                    t.rest[axis] = self.config.rest_counts[axis] + spread * (2.0 * self.rng.random::<f64>() - 1.0);
                     t.drift[axis] = drift0 * gaussian(&mut self.rng);
                 }
                 t.accumulated = Vector3::zeros();
@@ -269,10 +254,7 @@ impl TactileArray {
             fingertips: self
                 .tips
                 .iter()
-                .map(|(name, taxels)| FingertipReading {
-                    name: name.clone(),
-                    raw: vec![[0; 3]; taxels.len()],
-                })
+                .map(|(name, taxels)| FingertipReading { name: name.clone(), raw: vec![[0; 3]; taxels.len()] })
                 .collect(),
         };
         self.write_sample(0.0);
@@ -291,10 +273,7 @@ impl TactileArray {
     /// The taxel frames of fingertip `tip` (in its link frame).
     #[must_use]
     pub fn taxel_frames(&self, tip: usize) -> Vec<Isometry3<f64>> {
-        self.tips
-            .get(tip)
-            .map(|(_, t)| t.iter().map(|s| s.frame).collect())
-            .unwrap_or_default()
+        self.tips.get(tip).map(|(_, t)| t.iter().map(|s| s.frame).collect()).unwrap_or_default()
     }
 
     /// Adds one physics step's contacts of fingertip `tip`.
@@ -315,6 +294,32 @@ impl TactileArray {
                 t.accumulated += weight * Vector3::new(f.x, f.y, (-f.z).max(0.0));
             }
         }
+    }
+
+    /// The part of `contacts` that presses on the sensorised skin of fingertip `tip`: the
+    /// normal force (into the skin) of each contact that lands within one spread σ of a taxel,
+    /// along that taxel's normal, N. Contacts elsewhere on the link (its back, the phalanx
+    /// below the pad) are real contacts the sensor barely sees; this is the force the sensor is
+    /// expected to report, which tests compare the readings against.
+    #[must_use]
+    pub fn skin_force_n(&self, tip: usize, contacts: &[TipContact]) -> f64 {
+        let Some((_, taxels)) = self.tips.get(tip) else {
+            return 0.0;
+        };
+        let reach2 = self.config.spread_m * self.config.spread_m;
+        let mut total = 0.0;
+        for c in contacts {
+            let nearest = taxels
+                .iter()
+                .map(|t| (t.frame.inverse_transform_point(&c.point_m).coords.norm_squared(), t))
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            if let Some((d2, t)) = nearest
+                && d2 <= reach2
+            {
+                total += (-t.frame.inverse_transform_vector(&c.force_n).z).max(0.0);
+            }
+        }
+        total
     }
 
     /// Ends one physics step at sim time `now_s`; returns `true` when a new sample was taken.
@@ -359,10 +364,7 @@ impl TactileArray {
                         + t.drift[axis]
                         + cfg.gain_counts_per_n[axis] * f[axis]
                         + cfg.noise_counts * gaussian(&mut self.rng);
-                    out[j][axis] = v
-                        .round()
-                        .clamp(f64::from(cfg.min_counts), f64::from(cfg.max_counts))
-                        as i32;
+                    out[j][axis] = v.round().clamp(f64::from(cfg.min_counts), f64::from(cfg.max_counts)) as i32;
                 }
                 t.accumulated = Vector3::zeros();
             }
@@ -381,10 +383,7 @@ impl TactileArray {
     /// The noise-free rest reading of a taxel (what an offset capture converges to).
     #[must_use]
     pub fn rest_counts(&self, tip: usize, taxel: usize) -> Option<[f64; 3]> {
-        self.tips
-            .get(tip)
-            .and_then(|(_, t)| t.get(taxel))
-            .map(|t| t.rest)
+        self.tips.get(tip).and_then(|(_, t)| t.get(taxel)).map(|t| t.rest)
     }
 }
 
@@ -423,31 +422,35 @@ mod tests {
         assert!(dz > 400, "normal rise {dz}");
         for (j, r) in s.fingertips[1].raw.iter().enumerate() {
             let rest_b = a.rest_counts(1, j).expect("taxel");
-            assert!(
-                (f64::from(r[2]) - rest_b[2]).abs() < 60.0,
-                "untouched tip moved: {r:?} vs {rest_b:?}"
-            );
+            assert!((f64::from(r[2]) - rest_b[2]).abs() < 60.0, "untouched tip moved: {r:?} vs {rest_b:?}");
         }
+    }
+
+    #[test]
+    fn skin_force_counts_only_contacts_on_the_pad() {
+        let a = TactileArray::new(TactileConfig::paper(), &layout(), 7);
+        let frame = a.taxel_frames(0)[0];
+        let on_pad = TipContact {
+            point_m: frame.translation.vector.into(),
+            force_n: frame.rotation * Vector3::new(0.3, 0.0, -2.0),
+        };
+        assert!((a.skin_force_n(0, &[on_pad]) - 2.0).abs() < 1e-9);
+        // The same force 3 cm below the pad (on the phalanx) is a contact the pad does not feel.
+        let below = TipContact { point_m: (frame * Point3::new(0.0, 0.0, -0.03)), ..on_pad };
+        assert!(a.skin_force_n(0, &[below]).abs() < 1e-12);
+        // Pulling away is not pressing.
+        let pulling = TipContact { force_n: -on_pad.force_n, ..on_pad };
+        assert!(a.skin_force_n(0, &[pulling]).abs() < 1e-12);
     }
 
     #[test]
     fn readings_saturate_at_the_converter_range() {
         let mut a = TactileArray::new(
             TactileConfig::uskin(),
-            &[FingertipLayout::grid(
-                "a",
-                &Isometry3::identity(),
-                4,
-                4,
-                0.0045,
-                0.012,
-            )],
+            &[FingertipLayout::grid("a", &Isometry3::identity(), 4, 4, 0.0045, 0.012)],
             1,
         );
-        let press = [TipContact {
-            point_m: Point3::origin(),
-            force_n: Vector3::new(0.0, 0.0, -500.0),
-        }];
+        let press = [TipContact { point_m: Point3::origin(), force_n: Vector3::new(0.0, 0.0, -500.0) }];
         run(&mut a, 20, &press, 0.0);
         assert!(a.sample().fingertips[0].raw.iter().any(|r| r[2] == 65535));
         let rest = a.rest_counts(0, 0).expect("taxel");
@@ -483,10 +486,7 @@ mod tests {
         run(&mut a, 1000, &[], 0.0);
         let after = a.sample().fingertips[0].raw[0];
         for axis in 0..3 {
-            assert!(
-                (after[axis] - first[axis]).abs() < 20,
-                "{first:?} → {after:?}"
-            );
+            assert!((after[axis] - first[axis]).abs() < 20, "{first:?} → {after:?}");
         }
     }
 }

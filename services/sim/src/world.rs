@@ -13,9 +13,7 @@ use crate::error::SimError;
 use crate::math::{pose_from_na, pose_to_na, vec_from_na, vec_to_na};
 use crate::robot::{HAND_DOF, Robot, RobotConfig, SCENE_GROUP};
 use crate::scene::{BOX_MASS_KG, BOX_SIZE_M, ObjectConfig, Scene, SceneLayout};
-use crate::tactile::{
-    FingertipLayout, TactileArray, TactileConfig, TactileSample, TaxelLayoutKind, TipContact,
-};
+use crate::tactile::{FingertipLayout, TactileArray, TactileConfig, TactileSample, TaxelLayoutKind, TipContact};
 
 /// Everything that defines a twin.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -70,10 +68,7 @@ impl Default for TwinConfig {
 impl TwinConfig {
     fn validate(&self) -> Result<usize, SimError> {
         if !(self.physics_hz.is_finite() && self.physics_hz >= 100.0) {
-            return Err(SimError::Config(format!(
-                "physics_hz {} must be ≥ 100",
-                self.physics_hz
-            )));
+            return Err(SimError::Config(format!("physics_hz {} must be ≥ 100", self.physics_hz)));
         }
         let ratio = self.physics_hz / self.arm.cycle_hz;
         let steps = ratio.round();
@@ -171,6 +166,8 @@ pub struct Twin {
     tip_contacts: Vec<TipContact>,
     /// Total contact force on each fingertip during the last step, N.
     tip_force_n: Vec<f64>,
+    /// The part of it pressing on the sensorised skin (near the taxels), N.
+    tip_skin_force_n: Vec<f64>,
     step_index: u64,
     cycle_index: u64,
     scene_force_n: f64,
@@ -195,10 +192,7 @@ impl Twin {
         let urdf = match &config.robot {
             Some(rc) => {
                 let path = rc.resolve_urdf();
-                Some(
-                    urdf_rs::read_file(&path)
-                        .map_err(|e| SimError::Urdf(format!("{}: {e}", path.display())))?,
-                )
+                Some(urdf_rs::read_file(&path).map_err(|e| SimError::Urdf(format!("{}: {e}", path.display())))?)
             }
             None => None,
         };
@@ -209,11 +203,7 @@ impl Twin {
     pub fn with_urdf(config: TwinConfig, urdf: Option<urdf_rs::Robot>) -> Result<Twin, SimError> {
         let steps_per_cycle = config.validate()?;
         let base_pose = Isometry3::from_parts(
-            Translation3::new(
-                config.robot_base_xyz_m[0],
-                config.robot_base_xyz_m[1],
-                config.robot_base_xyz_m[2],
-            ),
+            Translation3::new(config.robot_base_xyz_m[0], config.robot_base_xyz_m[1], config.robot_base_xyz_m[2]),
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), config.robot_base_yaw_rad),
         );
         let arm = ArmController::new(config.arm.clone());
@@ -236,6 +226,7 @@ impl Twin {
             tactile,
             tip_contacts: Vec::with_capacity(64),
             tip_force_n: Vec::new(),
+            tip_skin_force_n: Vec::new(),
             step_index: 0,
             cycle_index: 0,
             scene_force_n: 0.0,
@@ -270,24 +261,13 @@ impl Twin {
         let scene = Scene::build(cfg.object, &cfg.scene);
         let mut statics = Vec::new();
         for s in &scene.statics {
-            let friction = if s.name == "table" {
-                cfg.table_friction
-            } else {
-                cfg.base_friction
-            };
+            let friction = if s.name == "table" { cfg.table_friction } else { cfg.base_friction };
             #[allow(clippy::cast_possible_truncation)]
-            let collider = ColliderBuilder::cuboid(
-                s.half_extent_m.x as f32,
-                s.half_extent_m.y as f32,
-                s.half_extent_m.z as f32,
-            )
-            .translation(vec_from_na(&s.center_m))
-            .friction(friction as f32)
-            .solver_groups(InteractionGroups::new(
-                SCENE_GROUP,
-                Group::ALL,
-                InteractionTestMode::And,
-            ));
+            let collider =
+                ColliderBuilder::cuboid(s.half_extent_m.x as f32, s.half_extent_m.y as f32, s.half_extent_m.z as f32)
+                    .translation(vec_from_na(&s.center_m))
+                    .friction(friction as f32)
+                    .solver_groups(InteractionGroups::new(SCENE_GROUP, Group::ALL, InteractionTestMode::And));
             statics.push(world.insert_collider(collider, None));
         }
 
@@ -295,11 +275,7 @@ impl Twin {
         let j = cfg.scene.start_jitter_m;
         let jy = cfg.scene.start_jitter_yaw_rad;
         let jitter = Isometry3::new(
-            Vector3::new(
-                j * (2.0 * rng.random::<f64>() - 1.0),
-                j * (2.0 * rng.random::<f64>() - 1.0),
-                0.0,
-            ),
+            Vector3::new(j * (2.0 * rng.random::<f64>() - 1.0), j * (2.0 * rng.random::<f64>() - 1.0), 0.0),
             Vector3::new(0.0, 0.0, jy * (2.0 * rng.random::<f64>() - 1.0)),
         );
         // The jitter acts in the table plane around the box's centre.
@@ -309,8 +285,7 @@ impl Twin {
         );
         let [sx, sy, sz] = BOX_SIZE_M;
         #[allow(clippy::cast_possible_truncation)]
-        let box_body =
-            world.insert_body(RigidBodyBuilder::dynamic().pose(pose_from_na(&box_start)));
+        let box_body = world.insert_body(RigidBodyBuilder::dynamic().pose(pose_from_na(&box_start)));
         #[allow(clippy::cast_possible_truncation)]
         world.insert_collider(
             ColliderBuilder::cuboid(0.5 * sx as f32, 0.5 * sy as f32, 0.5 * sz as f32)
@@ -326,12 +301,7 @@ impl Twin {
 
         let layouts: Vec<FingertipLayout> = robot
             .as_ref()
-            .map(|r| {
-                r.fingertips
-                    .iter()
-                    .map(|tip| fingertip_layout(tip, &cfg.tactile))
-                    .collect()
-            })
+            .map(|r| r.fingertips.iter().map(|tip| fingertip_layout(tip, &cfg.tactile)).collect())
             .unwrap_or_default();
         self.tactile = TactileArray::new(cfg.tactile.clone(), &layouts, cfg.seed);
         self.arm = ArmController::new(cfg.arm.clone());
@@ -344,6 +314,7 @@ impl Twin {
         self.box_start = box_start;
         self.static_colliders = statics;
         self.tip_force_n = vec![0.0; robot.as_ref().map_or(0, |r| r.fingertips.len())];
+        self.tip_skin_force_n = self.tip_force_n.clone();
         self.robot = robot;
         self.hand_torque = [0.0; HAND_DOF];
         self.arm_qd = [0.0; ARM_DOF];
@@ -446,11 +417,7 @@ impl Twin {
             rb.reset_torques(false);
             if let Some(p) = self.push {
                 if now < p.until_s {
-                    rb.add_force_at_point(
-                        vec_from_na(&p.force_n),
-                        vec_from_na(&p.point_m.coords),
-                        true,
-                    );
+                    rb.add_force_at_point(vec_from_na(&p.force_n), vec_from_na(&p.point_m.coords), true);
                 } else {
                     self.push = None;
                 }
@@ -476,11 +443,9 @@ impl Twin {
             for &ch in &tip.colliders {
                 for pair in self.world.narrow_phase.contact_pairs_with(ch) {
                     let tip_is_first = pair.collider1 == ch;
-                    let Some(other) = self.world.colliders.get(if tip_is_first {
-                        pair.collider2
-                    } else {
-                        pair.collider1
-                    }) else {
+                    let Some(other) =
+                        self.world.colliders.get(if tip_is_first { pair.collider2 } else { pair.collider1 })
+                    else {
                         continue;
                     };
                     // Fingers touching each other are not sensed: the skin faces the object.
@@ -496,8 +461,7 @@ impl Twin {
                             if p.data.impulse <= 0.0 {
                                 continue;
                             }
-                            let world_p =
-                                pose_to_na(c1.position()) * Point3::from(vec_to_na(p.local_p1));
+                            let world_p = pose_to_na(c1.position()) * Point3::from(vec_to_na(p.local_p1));
                             // The solver's impulses act on collider 1 along −normal.
                             let on_first = -n * f64::from(p.data.impulse) * inv_dt
                                 + vec_to_na(p.data.warmstart_tangent_world) * inv_dt;
@@ -511,13 +475,11 @@ impl Twin {
                 }
             }
             self.tactile.add_contacts(k, &self.tip_contacts);
+            if let Some(f) = self.tip_skin_force_n.get_mut(k) {
+                *f = self.tactile.skin_force_n(k, &self.tip_contacts);
+            }
             if let Some(f) = self.tip_force_n.get_mut(k) {
-                *f = self
-                    .tip_contacts
-                    .iter()
-                    .map(|c| c.force_n)
-                    .sum::<Vector3<f64>>()
-                    .norm();
+                *f = self.tip_contacts.iter().map(|c| c.force_n).sum::<Vector3<f64>>().norm();
             }
         }
         let now = self.time_s();
@@ -533,11 +495,7 @@ impl Twin {
         let mut worst: f64 = 0.0;
         for &sc in &self.static_colliders {
             for pair in self.world.narrow_phase.contact_pairs_with(sc) {
-                let other = if pair.collider1 == sc {
-                    pair.collider2
-                } else {
-                    pair.collider1
-                };
+                let other = if pair.collider1 == sc { pair.collider2 } else { pair.collider1 };
                 if !robot.colliders.contains(&other) {
                     continue;
                 }
@@ -554,10 +512,7 @@ impl Twin {
         }
         self.scene_force_n = worst;
         if worst > self.config.arm.protective_stop_force_n && self.arm.stopped().is_none() {
-            tracing::warn!(
-                force_n = worst,
-                "protective stop: the robot presses on the scene"
-            );
+            tracing::warn!(force_n = worst, "protective stop: the robot presses on the scene");
             self.arm.protective_stop(StopReason::Contact);
             self.stop_force_n = worst;
         }
@@ -602,8 +557,7 @@ impl Twin {
                 q[i] = Robot::joint_state(&self.world, j).0;
             }
             qd = self.arm_qd;
-            tcp = self.base_pose.inverse()
-                * Robot::body_pose(&self.world, robot.tool_body, &robot.tool_in_body);
+            tcp = self.base_pose.inverse() * Robot::body_pose(&self.world, robot.tool_body, &robot.tool_in_body);
         }
         ArmState {
             q_rad: q,
@@ -637,11 +591,7 @@ impl Twin {
 
     #[must_use]
     pub fn hand_state(&self) -> HandState {
-        let mut s = HandState {
-            q_rad: [0.0; HAND_DOF],
-            qd_rad_s: [0.0; HAND_DOF],
-            torque_nm: self.hand_torque,
-        };
+        let mut s = HandState { q_rad: [0.0; HAND_DOF], qd_rad_s: [0.0; HAND_DOF], torque_nm: self.hand_torque };
         if let Some(robot) = &self.robot {
             for (i, j) in robot.hand.iter().enumerate() {
                 let (q, v) = Robot::joint_state(&self.world, j);
@@ -655,10 +605,7 @@ impl Twin {
     /// (lower, upper) limit of each hand joint, rad.
     #[must_use]
     pub fn hand_limits(&self) -> Vec<(f64, f64)> {
-        self.robot
-            .as_ref()
-            .map(|r| r.hand.iter().map(|j| (j.lower_rad, j.upper_rad)).collect())
-            .unwrap_or_default()
+        self.robot.as_ref().map(|r| r.hand.iter().map(|j| (j.lower_rad, j.upper_rad)).collect()).unwrap_or_default()
     }
 
     /// The robot's structure (joints, fingertips), when there is one.
@@ -672,12 +619,7 @@ impl Twin {
     pub fn fingertip_poses(&self) -> Vec<Isometry3<f64>> {
         self.robot
             .as_ref()
-            .map(|r| {
-                r.fingertips
-                    .iter()
-                    .map(|t| Robot::body_pose(&self.world, t.body, &t.tip_in_body))
-                    .collect()
-            })
+            .map(|r| r.fingertips.iter().map(|t| Robot::body_pose(&self.world, t.body, &t.tip_in_body)).collect())
             .unwrap_or_default()
     }
 
@@ -688,6 +630,15 @@ impl Twin {
     #[must_use]
     pub fn fingertip_force_n(&self, tip: usize) -> f64 {
         self.tip_force_n.get(tip).copied().unwrap_or(0.0)
+    }
+
+    /// The normal force pressing on fingertip `tip`'s sensorised skin during the last step:
+    /// contacts within the taxels' spread, along the nearest taxel's normal, N. A contact on the
+    /// back of the tip or on the phalanx below the pad counts in [`Twin::fingertip_force_n`]
+    /// but not here, as the real pads barely feel it.
+    #[must_use]
+    pub fn fingertip_skin_force_n(&self, tip: usize) -> f64 {
+        self.tip_skin_force_n.get(tip).copied().unwrap_or(0.0)
     }
 
     /// The latest tactile sample of every fingertip.
@@ -709,13 +660,7 @@ impl Twin {
             .world
             .bodies
             .get(self.box_body)
-            .map(|rb| {
-                (
-                    pose_to_na(rb.position()),
-                    vec_to_na(rb.linvel()),
-                    vec_to_na(rb.angvel()),
-                )
-            })
+            .map(|rb| (pose_to_na(rb.position()), vec_to_na(rb.linvel()), vec_to_na(rb.angvel())))
             .unwrap_or((Isometry3::identity(), Vector3::zeros(), Vector3::zeros()));
         GroundTruth {
             time_s: self.time_s(),
@@ -744,11 +689,7 @@ impl Twin {
             self.rejected_commands += 1;
             return Err(SimError::Command("push is not finite".into()));
         }
-        self.push = Some(Push {
-            force_n,
-            point_m,
-            until_s: self.time_s() + duration_s,
-        });
+        self.push = Some(Push { force_n, point_m, until_s: self.time_s() + duration_s });
         if let Some(rb) = self.world.bodies.get_mut(self.box_body) {
             rb.wake_up(true);
         }
@@ -773,10 +714,7 @@ impl Twin {
 fn fingertip_layout(tip: &crate::robot::Fingertip, cfg: &TactileConfig) -> FingertipLayout {
     let n = cfg.layout.taxels_per_fingertip();
     if tip.urdf_taxels.len() == n {
-        return FingertipLayout {
-            name: tip.name.clone(),
-            taxels: tip.urdf_taxels.clone(),
-        };
+        return FingertipLayout { name: tip.name.clone(), taxels: tip.urdf_taxels.clone() };
     }
     let (rows, cols) = match cfg.layout {
         TaxelLayoutKind::Paper4 => (2, 2),
@@ -786,22 +724,11 @@ fn fingertip_layout(tip: &crate::robot::Fingertip, cfg: &TactileConfig) -> Finge
     // one's orientation), else on the tip's palmar side.
     let pad = if let Some(first) = tip.urdf_taxels.first() {
         #[allow(clippy::cast_precision_loss)]
-        let mean = tip
-            .urdf_taxels
-            .iter()
-            .map(|t| t.translation.vector)
-            .sum::<Vector3<f64>>()
-            / tip.urdf_taxels.len() as f64;
+        let mean =
+            tip.urdf_taxels.iter().map(|t| t.translation.vector).sum::<Vector3<f64>>() / tip.urdf_taxels.len() as f64;
         Isometry3::from_parts(Translation3::from(mean), first.rotation)
     } else {
         Isometry3::translation(0.0, 0.0, tip.radius_m)
     };
-    FingertipLayout::grid(
-        &tip.name,
-        &pad,
-        rows,
-        cols,
-        cfg.pitch_m,
-        tip.radius_m.max(0.005),
-    )
+    FingertipLayout::grid(&tip.name, &pad, rows, cols, cfg.pitch_m, tip.radius_m.max(0.005))
 }
