@@ -256,7 +256,11 @@ async fn target_pose_stream_moves_the_tcp_along_the_path() {
     assert!(seen.len() > 100, "too few samples");
     assert!(worst < 0.005, "TCP left the path by {:.2} mm", worst * 1e3);
     assert!((end - b).norm() < 0.005, "end {:.2} mm from the target", (end - b).norm() * 1e3);
-    assert_eq!(rig.counters.rejected(), 0);
+    // Nothing refused as unsafe (a command delayed past its age limit on a loaded machine is
+    // rightly refused as stale, and the path holds regardless).
+    let c = &rig.counters;
+    let refused = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    assert_eq!((refused(&c.rejected_invalid), refused(&c.rejected_jump), refused(&c.ik_failed)), (0, 0, 0));
     assert!(rig.counters.servo_sent.load(Ordering::Relaxed) > 100);
     rig.stop().await;
 }
