@@ -9,7 +9,7 @@ use std::{
 
 use crate::error::BusError;
 
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BusConfig {
     /// A zenoh json5 configuration file. When set it is the base; the fields below are
@@ -28,19 +28,6 @@ pub struct BusConfig {
     /// many ms. Tools want that; services leave it unset and keep retrying in the background
     /// (a site waits for the other one to come up).
     pub connect_timeout_ms: Option<u64>,
-}
-
-impl Default for BusConfig {
-    fn default() -> Self {
-        Self {
-            zenoh_config: None,
-            mode: None,
-            listen: Vec::new(),
-            connect: Vec::new(),
-            multicast_scouting: false,
-            connect_timeout_ms: None,
-        }
-    }
 }
 
 impl BusConfig {

@@ -19,7 +19,7 @@ use crate::{
 };
 
 /// How a subscription delivers to its consumer.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct SubscribeOptions {
     /// Queue length; the oldest message is dropped (and counted) when it is full. 1 = latest.
     /// `None`: the stream's QoS decides ([`crate::Qos::default_queue`]): short for control
@@ -29,12 +29,6 @@ pub struct SubscribeOptions {
     pub any_site: bool,
     /// After this long without a message the stream is reported stale.
     pub stale_after: Option<Duration>,
-}
-
-impl Default for SubscribeOptions {
-    fn default() -> Self {
-        Self { queue: None, any_site: false, stale_after: None }
-    }
 }
 
 impl SubscribeOptions {
