@@ -98,6 +98,8 @@ def main():
     bus = can.Bus(interface="socketcand", host=args.host, port=args.port, channel=args.channel)
     hand = Hand(args.hand_id)
     try:
+        # The server starts forwarding bus traffic shortly after raw mode (its handshake grace).
+        time.sleep(0.3)
         # Start-up sequence.
         send(bus, SYSTEM_OFF, hand.hand)
         send(bus, HAND_INFO, hand.hand)  # empty data frame: the request
