@@ -36,7 +36,8 @@ async function waitFor(page, what, fn, arg, timeoutMs = 60_000) {
   }
 }
 
-// Classifies pixels of a PNG screenshot around screen points, in a separate blank page.
+// Classifies pixels of a PNG screenshot around screen points (a square of `radius` each side),
+// or inside screen rectangles ({x0, y0, x1, y1}), in a separate blank page.
 async function sampleColours(analyser, png, points, radius = 6) {
   return analyser.evaluate(async ({ b64, points, radius }) => {
     const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
@@ -57,8 +58,13 @@ async function sampleColours(analyser, png, points, radius = 6) {
     const at = {};
     for (const [name, p] of Object.entries(points)) {
       const counts = {};
-      const x0 = Math.max(0, Math.round(p.x) - radius), y0 = Math.max(0, Math.round(p.y) - radius);
-      const d = ctx.getImageData(x0, y0, 2 * radius + 1, 2 * radius + 1).data;
+      const rect = 'x0' in p
+        ? [p.x0, p.y0, p.x1, p.y1]
+        : [p.x - radius, p.y - radius, p.x + radius, p.y + radius];
+      const x0 = Math.max(0, Math.round(rect[0])), y0 = Math.max(0, Math.round(rect[1]));
+      const x1 = Math.min(c.width - 1, Math.round(rect[2])), y1 = Math.min(c.height - 1, Math.round(rect[3]));
+      if (x1 < x0 || y1 < y0) { at[name] = counts; continue; }
+      const d = ctx.getImageData(x0, y0, x1 - x0 + 1, y1 - y0 + 1).data;
       for (let i = 0; i < d.length; i += 4) { const k = classify(d[i], d[i + 1], d[i + 2]); counts[k] = (counts[k] || 0) + 1; }
       at[name] = counts;
     }
@@ -86,10 +92,14 @@ try {
   const page = await context.newPage();
   page.on('console', (m) => { if (m.type() === 'error') consoleErrors.push(m.text()); });
   page.on('pageerror', (e) => consoleErrors.push(String(e)));
-  // The emulated headset is installed before the page's own scripts run.
+  // The console's "Failed to load resource" does not say which: name it.
+  page.on('response', (r) => { if (r.status() >= 400) consoleErrors.push(`HTTP ${r.status()} ${r.url()}`); });
+  // The emulated headset is installed before the page's own scripts run. Chromium exposes its
+  // own navigator.xr (which reports immersive-vr unsupported without a headset), and IWER
+  // leaves a native runtime in place unless told to replace it.
   await page.addInitScript({ content: `${iwer}
     window.__iwerDevice = new IWER.XRDevice(IWER.metaQuest2);
-    window.__iwerDevice.installRuntime();` });
+    window.__iwerDevice.installRuntime({ forceInstall: true });` });
   await page.goto(url);
 
   // ---- the scene before any contact
@@ -117,8 +127,10 @@ try {
     return {
       hemisphere: s.project([c[0], c[1], c[2] + 0.6 * r]),
       target: s.project([t[0], t[1], t[2] + 0.002]),
-      // A table point away from the hemisphere, the target and the arm.
-      table: s.project([tc[0] + 0.35 * ts[0], tc[1] - 0.3 * ts[1], th]),
+      // A table point away from the hemisphere, the target, the arm and the panels: from the
+      // configured eye the status panel hangs over the far right of the table (-y) and the arm
+      // stands at the near middle, so the free table is the near left (+y) quarter.
+      table: s.project([tc[0] - 0.25 * ts[0], tc[1] + 0.32 * ts[1], th]),
     };
   });
   const shot1 = await page.screenshot({ path: join(artifacts, 'scene-prior.png') });
@@ -140,20 +152,24 @@ try {
     `${s.mesh.uploads} uploads, ${s.mesh.rebuilds} allocations`);
   check('variance spans low to high', s.mesh.varianceMin < 0.3 && s.mesh.varianceMax > 0.7, `${s.mesh.varianceMin.toFixed(3)}..${s.mesh.varianceMax.toFixed(3)}`);
   const shot2 = await page.screenshot({ path: join(artifacts, 'scene-mesh.png') });
+  // The reconstructed mesh lies within the prior's hemisphere (the GP starts from it and the
+  // object is inside it), so its pixels are inside the screen box of that hemisphere. Points
+  // sampled inside it would miss a thin object or fall behind the arm's translucent links; the
+  // whole box is counted instead. Nothing else in the scene is red or blue there (the prior is
+  // hidden, checked above; the robot is grey-blue, the panels dark).
   const meshBox = await page.evaluate(() => {
     const s = window.__vr, c = s.prior.center, r = s.prior.radius;
-    const out = {};
-    let i = 0;
-    for (let a = 0; a < 8; a++) for (const h of [0.3, 0.7]) {
-      const th = (a / 8) * 2 * Math.PI;
-      out[`p${i++}`] = s.project([c[0] + 0.5 * r * Math.cos(th), c[1] + 0.5 * r * Math.sin(th), c[2] + h * r * 0.7]);
+    const xs = [], ys = [];
+    for (const dx of [-r, r]) for (const dy of [-r, r]) for (const dz of [0, r]) {
+      const p = s.project([c[0] + dx, c[1] + dy, c[2] + dz]);
+      xs.push(p.x); ys.push(p.y);
     }
-    return out;
+    return { mesh: { x0: Math.min(...xs), y0: Math.min(...ys), x1: Math.max(...xs), y1: Math.max(...ys) } };
   });
-  const c2 = await sampleColours(analyser, shot2, meshBox, 4);
-  const sum = (cls) => Object.values(c2.at).reduce((a, c) => a + (c[cls] || 0), 0);
-  check('screenshot: the mesh shows blue (low variance) and red (high variance)', sum('blue') > 20 && sum('red') > 20,
-    `blue ${sum('blue')}, red ${sum('red')}, whole ${JSON.stringify(c2.whole)}`);
+  const c2 = await sampleColours(analyser, shot2, meshBox);
+  const inBox = c2.at.mesh;
+  check('screenshot: the mesh shows blue (low variance) and red (high variance)', (inBox.blue || 0) > 100 && (inBox.red || 0) > 100,
+    `in the mesh's box ${JSON.stringify(inBox)}, whole ${JSON.stringify(c2.whole)}`);
 
   // ---- countdowns follow the trial state
   await waitFor(page, 'the 20 s refine countdown', () => window.__vr.trial.phase === 3, null, 60_000);
@@ -181,8 +197,13 @@ try {
   check('IWER device entered immersive-vr and rendered frames', s.xr.active && s.xr.mode === 'immersive-vr' && s.xr.frames > 60, `${s.xr.frames} XR frames, ${s.xr.recenters} re-centre`);
   check('the XR viewpoint was centred on the configured eye', s.xr.recenters >= 1);
   await page.screenshot({ path: join(artifacts, 'scene-xr.png') });
-  await page.click('#enter-vr');
+  // In the headset the page's buttons are out of sight (IWER, like the headset, puts the
+  // canvas over the page): the session ends from the device, as the headset's system button
+  // does, and the page must notice.
+  await page.evaluate(() => window.__iwerDevice.activeSession.end());
   await waitFor(page, 'the session to end', () => !window.__vr.xr.active, null, 20_000);
+  check('the page left immersive-vr when the headset ended the session',
+    await page.evaluate(() => document.getElementById('enter-vr').textContent === 'Enter VR'));
   check('no page or WebXR errors', s.errors.length === 0 && s.xr.errors.length === 0 && consoleErrors.length === 0,
     JSON.stringify({ page: s.errors, xr: s.xr.errors, console: consoleErrors.slice(0, 5) }));
   writeFileSync(join(artifacts, 'page-state.json'), JSON.stringify(await page.evaluate(() => {
