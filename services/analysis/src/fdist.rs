@@ -89,7 +89,8 @@ fn beta_cf(a: f64, b: f64, x: f64) -> f64 {
 /// The regularised incomplete beta `I_x(a, b)`, `a, b > 0`, `0 ≤ x ≤ 1`. NaN outside.
 #[must_use]
 pub fn inc_beta(a: f64, b: f64, x: f64) -> f64 {
-    if !(a > 0.0 && b > 0.0) || !(0.0..=1.0).contains(&x) {
+    // NaN parameters fail the range checks, so they return NaN too.
+    if a.is_nan() || b.is_nan() || a <= 0.0 || b <= 0.0 || !(0.0..=1.0).contains(&x) {
         return f64::NAN;
     }
     if x == 0.0 || x == 1.0 {

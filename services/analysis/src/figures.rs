@@ -205,6 +205,7 @@ pub fn fig4(trials: &Trials) -> String {
     svg.finish("Fig. 4: pick-and-place results")
 }
 
+#[allow(clippy::too_many_arguments)] // one bar: its geometry, value, spread and style, all plain numbers
 fn bar_with_error(
     svg: &mut Svg,
     x: f64,

@@ -52,7 +52,9 @@ pub fn table1_markdown(t: &Table1) -> String {
             .join(" | ")
     );
     let _ = writeln!(s, "|---|{}", "---:|".repeat(groups.len()));
-    let rows: [(&str, fn(&Group) -> Stat, bool); 6] = [
+    // (label, the statistic of a group, mean (true) or standard deviation (false))
+    type Row = (&'static str, fn(&Group) -> Stat, bool);
+    let rows: [Row; 6] = [
         ("Position mean [cm]", |g| g.position_cm, true),
         ("Position std dev [cm]", |g| g.position_cm, false),
         ("Orientation mean [deg]", |g| g.orientation_deg, true),

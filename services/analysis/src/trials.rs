@@ -166,11 +166,10 @@ fn number(row: usize, column: &'static str, s: &str) -> Result<f64, AnalysisErro
 
 fn positive_integer(row: usize, column: &'static str, s: &str) -> Result<u32, AnalysisError> {
     let t = s.trim();
-    if let Ok(v) = t.parse::<u32>() {
-        if v >= 1 {
+    if let Ok(v) = t.parse::<u32>()
+        && v >= 1 {
             return Ok(v);
         }
-    }
     number(row, column, s)?;
     Err(AnalysisError::BadValue {
         row,
@@ -317,7 +316,7 @@ pub fn parse(text: &str) -> Result<Trials, AnalysisError> {
         let orientation_error_deg =
             metric(row, "orientation_error_deg", field(orientation), success)?;
         let completion_time_s = metric(row, "completion_time_s", field(time), success)?;
-        let opt = |k: usize| optional[k].map(|i| field(i));
+        let opt = |k: usize| optional[k].map(&field);
         let text = |k: usize| {
             opt(k)
                 .map(str::trim)

@@ -315,11 +315,10 @@ impl ArmCore {
                 Latch::Fresh => c.msg.enable,
                 Latch::ReEnable { seen_disabled } => seen_disabled && c.msg.enable,
             };
-            if !c.msg.enable {
-                if let Latch::ReEnable { .. } = latch {
+            if !c.msg.enable
+                && let Latch::ReEnable { .. } = latch {
                     self.latch = Some(Latch::ReEnable { seen_disabled: true });
                 }
-            }
             if resume && !self.protective && self.streaming {
                 self.latch = None;
                 if let Err(e) = self.ik.reset(&self.out_q) {

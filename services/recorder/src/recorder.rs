@@ -160,11 +160,10 @@ impl Recorder {
     /// Unsubscribes, writes what is queued, finishes the file (summary, footer) and returns
     /// the final account.
     pub async fn stop(mut self) -> Result<RecorderReport, RecorderError> {
-        if let Some(sub) = self.subscriber.take() {
-            if let Err(e) = sub.undeclare().await {
+        if let Some(sub) = self.subscriber.take()
+            && let Err(e) = sub.undeclare().await {
                 warn!("undeclaring the recorder's subscriber: {e}");
             }
-        }
         self.intake.stop();
         let thread = self.thread.take();
         let intake = Arc::clone(&self.intake);
@@ -351,11 +350,10 @@ impl WriterLoop {
         id: Option<String>,
         now: i64,
     ) -> Result<(), RecorderError> {
-        if let Some((file, _)) = self.file.as_mut() {
-            if let Some(result) = previous.and_then(trial::result_metadata) {
+        if let Some((file, _)) = self.file.as_mut()
+            && let Some(result) = previous.and_then(trial::result_metadata) {
                 file.metadata("trial_result", result)?;
             }
-        }
         self.close_file()?;
         self.open(id, now)
     }
@@ -364,11 +362,10 @@ impl WriterLoop {
         let Some((mut file, trial_id)) = self.file.take() else {
             return Ok(());
         };
-        if trial_id.is_some() && trial_id.as_deref() == self.tracker.current() {
-            if let Some(result) = self.tracker.last_state().and_then(trial::result_metadata) {
+        if trial_id.is_some() && trial_id.as_deref() == self.tracker.current()
+            && let Some(result) = self.tracker.last_state().and_then(trial::result_metadata) {
                 file.metadata("trial_result", result)?;
             }
-        }
         let (path, messages) = file.finish()?;
         info!(path = %path.display(), messages, "recording finished");
         self.report.files.push(FileReport {

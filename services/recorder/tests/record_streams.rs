@@ -298,7 +298,7 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
         Some("not configured")
     );
 
-    if let Some(reports) = validate_with_python(&[path.clone()], false, &["teleop.toml"]) {
+    if let Some(reports) = validate_with_python(std::slice::from_ref(path), false, &["teleop.toml"]) {
         assert!(reports[0].contains("\"valid\": true"), "{reports:?}");
         assert!(
             reports[0].contains(&format!("\"messages\": {}", seen.len())),

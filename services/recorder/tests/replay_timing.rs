@@ -75,7 +75,9 @@ async fn check_replay(
     speed: f64,
 ) -> (f64, f64) {
     let (recorded, _) = messages(path);
-    let arrivals: Arc<Mutex<Vec<(String, u64, Instant, Vec<u8>)>>> = Arc::default();
+    // (key, sequence number, arrival time, payload) per replayed message
+    type Arrival = (String, u64, Instant, Vec<u8>);
+    let arrivals: Arc<Mutex<Vec<Arrival>>> = Arc::default();
     let sink = Arc::clone(&arrivals);
     let _sub = follower
         .session()
