@@ -80,13 +80,8 @@ async fn ws(State(st): State<AppState>, upgrade: WebSocketUpgrade) -> Response {
 }
 
 async fn api_state(State(st): State<AppState>) -> Response {
-    let counters: serde_json::Map<String, serde_json::Value> = st
-        .hub
-        .counters
-        .snapshot()
-        .into_iter()
-        .map(|(k, v)| (k.to_owned(), v.into()))
-        .collect();
+    let counters: serde_json::Map<String, serde_json::Value> =
+        st.hub.counters.snapshot().into_iter().map(|(k, v)| (k.to_owned(), v.into())).collect();
     axum::Json(serde_json::json!({ "counters": counters })).into_response()
 }
 
@@ -95,22 +90,12 @@ pub fn router(hub: Arc<Hub>, shared: Arc<Shared>, shutdown: Shutdown) -> Router 
         .route("/ws", get(ws))
         .route("/api/state", get(api_state))
         .fallback(get(static_file))
-        .with_state(AppState {
-            hub,
-            shared,
-            shutdown,
-        })
+        .with_state(AppState { hub, shared, shutdown })
 }
 
 /// Serves plain HTTP until shutdown.
-pub async fn serve_http(
-    listener: TcpListener,
-    app: Router,
-    shutdown: Shutdown,
-) -> std::io::Result<()> {
-    axum::serve(listener, app)
-        .with_graceful_shutdown(async move { shutdown.wait().await })
-        .await
+pub async fn serve_http(listener: TcpListener, app: Router, shutdown: Shutdown) -> std::io::Result<()> {
+    axum::serve(listener, app).with_graceful_shutdown(async move { shutdown.wait().await }).await
 }
 
 /// Serves HTTPS until shutdown: TLS per connection, then HTTP/1.1 or 2 with upgrades.
@@ -135,26 +120,62 @@ pub async fn serve_https(
         };
         let (acceptor, app, sd) = (acceptor.clone(), app.clone(), shutdown.clone());
         tokio::spawn(async move {
-            let stream = match tokio::time::timeout(
-                std::time::Duration::from_secs(10),
-                acceptor.accept(tcp),
-            )
-            .await
-            {
+            let stream = match tokio::time::timeout(std::time::Duration::from_secs(10), acceptor.accept(tcp)).await {
                 Ok(Ok(s)) => s,
                 // Browsers probe and drop connections while the user accepts the certificate.
                 Ok(Err(e)) => return debug!(%peer, "TLS handshake: {e}"),
                 Err(_) => return debug!(%peer, "TLS handshake timed out"),
             };
             let builder = auto::Builder::new(TokioExecutor::new());
-            let conn = builder.serve_connection_with_upgrades(
-                TokioIo::new(stream),
-                TowerToHyperService::new(app),
-            );
+            let conn = builder.serve_connection_with_upgrades(TokioIo::new(stream), TowerToHyperService::new(app));
             tokio::select! {
                 () = sd.wait() => {}
                 r = conn => if let Err(e) = r { debug!(%peer, "https connection: {e}") },
             }
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::asset;
+
+    /// The values of `attr="…"` in `html` that name a file of the page (not a URL elsewhere).
+    fn local_refs<'a>(html: &'a str, attr: &str) -> Vec<&'a str> {
+        let needle = format!("{attr}=\"");
+        html.match_indices(&needle)
+            .filter_map(|(i, _)| {
+                let rest = &html[i + needle.len()..];
+                rest.find('"').map(|end| &rest[..end])
+            })
+            .filter(|v| !v.contains("://") && !v.starts_with("data:"))
+            .collect()
+    }
+
+    // Every file the page asks for is embedded: a missing one is a 404 in the browser's
+    // console (the browser asks for /favicon.ico on its own unless the page names an icon).
+    #[test]
+    fn every_file_the_page_names_is_embedded() {
+        let index = asset("/").expect("index.html embedded");
+        let html = std::str::from_utf8(index.bytes).expect("utf-8 page");
+        let mut refs = local_refs(html, "href");
+        refs.extend(local_refs(html, "src"));
+        // The import map's module addresses ("three": "./js/…").
+        refs.extend(html.split('"').filter(|s| s.starts_with("./") && s.ends_with(".js")));
+        assert!(refs.len() >= 4, "page references found: {refs:?}");
+        for r in &refs {
+            let path = r.trim_start_matches("./");
+            assert!(asset(path).is_some(), "{r} is named by index.html but not embedded");
+        }
+        assert!(
+            local_refs(html, "href").iter().any(|r| asset(r).is_some_and(|a| a.mime == "image/svg+xml")),
+            "the page names its icon"
+        );
+    }
+
+    #[test]
+    fn unknown_paths_are_not_found_and_root_is_the_page() {
+        assert!(asset("/favicon.ico").is_none());
+        assert_eq!(asset("/").map(|a| a.path), Some("index.html"));
     }
 }
