@@ -12,6 +12,7 @@
 //! marker (what the paper's VR scene shows) and nothing about where the object really is.
 
 pub mod error;
+pub mod mesh_pose;
 pub mod protocol;
 pub mod runner;
 pub mod schedule;

@@ -22,10 +22,22 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         if let Some(listen) = &args.vr_listen {
             config.leader.vr.listen.clone_from(listen);
         }
-        let mut follower_services: Vec<String> = Vec::new();
+        // The follower's defaults plus the arm on the digital twin (its UR controller emulation
+        // on the standard ports of a loopback address of this run's own, so that demos and
+        // tests side by side do not collide), driven by the leader's arm commands.
+        let octets = port.to_be_bytes();
+        config.follower.twin.controller.address = std::net::Ipv4Addr::new(127, 2, octets[0], octets[1]).into();
+        // The twin's hand and fingertip servers on free ports, for the same reason.
+        config.follower.twin.allegro.listen = "127.0.0.1:0".to_owned();
+        config.follower.twin.xela.listen = "127.0.0.1:0".to_owned();
+        let mut follower_services: Vec<String> = site::default_services(Site::Follower).into_iter().map(str::to_owned).collect();
+        follower_services.push(teleop_sim::ur_controller::service::SERVICE.to_owned());
+        follower_services.push(teleop_follower::arm_control::SERVICE.to_owned());
         if args.synthetic_scene {
-            follower_services = site::default_services(Site::Follower).into_iter().map(str::to_owned).collect();
-            follower_services.push(teleop_vr_bridge::synth::SERVICE.to_owned());
+            // The synthetic scene stands in for everything the follower would publish (arm,
+            // hand, forces, mesh, trial): the real publishers of those streams stay off, or
+            // the page would see two robots and two meshes.
+            follower_services = vec!["monitor".to_owned(), "echo".to_owned(), teleop_vr_bridge::synth::SERVICE.to_owned()];
         }
         let shutdown = runtime::shutdown_on_signal(args.duration);
 
