@@ -67,6 +67,7 @@ impl Rig {
         // The twin's home pose lies outside the default box: these tests put the box around it.
         let model = Model::ur5_allegro().expect("model");
         let start = hand_position(&model, &runner.twin().with(|t| t.arm_state().q_rad));
+        #[allow(clippy::needless_range_loop)] // parallel arrays indexed by joint
         for i in 0..3 {
             cfg.workspace_min_m[i] = start[i] - 0.3;
             cfg.workspace_max_m[i] = start[i] + 0.3;

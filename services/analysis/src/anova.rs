@@ -60,15 +60,11 @@ impl fmt::Display for AnovaUnavailable {
             Self::OneLevel { factor } => {
                 write!(f, "{factor} has a single level among these trials")
             }
-            Self::EmptyCell { a, b } => write!(
-                f,
-                "no observation for {a} on day {b}: the interaction cannot be estimated"
-            ),
+            Self::EmptyCell { a, b } => {
+                write!(f, "no observation for {a} on day {b}: the interaction cannot be estimated")
+            }
             Self::NoResidualDf { n, cells } => {
-                write!(
-                    f,
-                    "{n} observations in {cells} cells leave no residual degrees of freedom"
-                )
+                write!(f, "{n} observations in {cells} cells leave no residual degrees of freedom")
             }
         }
     }
@@ -103,10 +99,7 @@ where
     for ai in &la {
         for bi in &lb {
             if !a.iter().zip(b).any(|(x, z)| x == ai && z == bi) {
-                return Err(AnovaUnavailable::EmptyCell {
-                    a: ai.to_string(),
-                    b: bi.to_string(),
-                });
+                return Err(AnovaUnavailable::EmptyCell { a: ai.to_string(), b: bi.to_string() });
             }
         }
     }
@@ -115,14 +108,10 @@ where
         return Err(AnovaUnavailable::NoResidualDf { n, cells });
     }
     // Treatment coding: the first level of each factor is the reference.
-    let col_a: Vec<Vec<f64>> = la[1..]
-        .iter()
-        .map(|l| a.iter().map(|v| f64::from(u8::from(v == l))).collect())
-        .collect();
-    let col_b: Vec<Vec<f64>> = lb[1..]
-        .iter()
-        .map(|l| b.iter().map(|v| f64::from(u8::from(v == l))).collect())
-        .collect();
+    let col_a: Vec<Vec<f64>> =
+        la[1..].iter().map(|l| a.iter().map(|v| f64::from(u8::from(v == l))).collect()).collect();
+    let col_b: Vec<Vec<f64>> =
+        lb[1..].iter().map(|l| b.iter().map(|v| f64::from(u8::from(v == l))).collect()).collect();
     let mut col_ab = Vec::new();
     for ca in &col_a {
         for cb in &col_b {
@@ -148,13 +137,7 @@ where
         // Differences of nearly equal sums can come out a hair below zero.
         let ss = ss.max(0.0);
         let f = (ss / df) / mse;
-        AnovaRow {
-            term,
-            sum_sq: ss,
-            df,
-            f,
-            p: f_sf(f, df, df_resid),
-        }
+        AnovaRow { term, sum_sq: ss, df, f, p: f_sf(f, df, df_resid) }
     };
     let (da, db) = ((la.len() - 1) as f64, (lb.len() - 1) as f64);
     Ok(AnovaTable {
@@ -162,13 +145,7 @@ where
             row(TERM_A, fit_b.rss - fit_ab.rss, da),
             row(TERM_B, fit_a.rss - fit_ab.rss, db),
             row(TERM_AB, fit_ab.rss - fit_full.rss, da * db),
-            AnovaRow {
-                term: TERM_RESIDUAL,
-                sum_sq: fit_full.rss,
-                df: df_resid,
-                f: f64::NAN,
-                p: f64::NAN,
-            },
+            AnovaRow { term: TERM_RESIDUAL, sum_sq: fit_full.rss, df: df_resid, f: f64::NAN, p: f64::NAN },
         ],
         n,
     })
@@ -196,11 +173,7 @@ mod tests {
         assert_eq!(get(TERM_RESIDUAL).df, 4.0);
         assert!((get(TERM_A).f - 9.0).abs() < 1e-12);
         // P(F(1,4) > 9) = 0.03995…
-        assert!(
-            (get(TERM_A).p - 0.039_941_968_071_718_83).abs() < 1e-9,
-            "{}",
-            get(TERM_A).p
-        );
+        assert!((get(TERM_A).p - 0.039_941_968_071_718_83).abs() < 1e-9, "{}", get(TERM_A).p);
     }
 
     #[test]
@@ -208,22 +181,10 @@ mod tests {
         let a = [1, 1, 2, 2, 2];
         let b = [1, 2, 1, 1, 1];
         let y = [1.0, 2.0, 3.0, 4.0, 5.0];
-        assert_eq!(
-            two_way(&a, &b, &y),
-            Err(AnovaUnavailable::EmptyCell {
-                a: "2".into(),
-                b: "2".into()
-            })
-        );
-        assert_eq!(
-            two_way(&[1, 1], &[1, 2], &[1.0, 2.0]),
-            Err(AnovaUnavailable::OneLevel { factor: "Object" })
-        );
+        assert_eq!(two_way(&a, &b, &y), Err(AnovaUnavailable::EmptyCell { a: "2".into(), b: "2".into() }));
+        assert_eq!(two_way(&[1, 1], &[1, 2], &[1.0, 2.0]), Err(AnovaUnavailable::OneLevel { factor: "Object" }));
         let a = [1, 1, 2, 2];
         let b = [1, 2, 1, 2];
-        assert_eq!(
-            two_way(&a, &b, &[1.0, 2.0, 3.0, 4.0]),
-            Err(AnovaUnavailable::NoResidualDf { n: 4, cells: 4 })
-        );
+        assert_eq!(two_way(&a, &b, &[1.0, 2.0, 3.0, 4.0]), Err(AnovaUnavailable::NoResidualDf { n: 4, cells: 4 }));
     }
 }

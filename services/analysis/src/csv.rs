@@ -45,10 +45,7 @@ pub fn parse(text: &str) -> Result<Vec<Record>, AnalysisError> {
                 quoted_field = true;
             }
             '"' => {
-                return Err(AnalysisError::Csv {
-                    row: line,
-                    reason: "a quote inside an unquoted field".into(),
-                });
+                return Err(AnalysisError::Csv { row: line, reason: "a quote inside an unquoted field".into() });
             }
             ',' => {
                 fields.push(std::mem::take(&mut field));
@@ -64,20 +61,14 @@ pub fn parse(text: &str) -> Result<Vec<Record>, AnalysisError> {
             }
             _ if quoted_field => {
                 if !c.is_whitespace() {
-                    return Err(AnalysisError::Csv {
-                        row: line,
-                        reason: "text after a closing quote".into(),
-                    });
+                    return Err(AnalysisError::Csv { row: line, reason: "text after a closing quote".into() });
                 }
             }
             _ => field.push(c),
         }
     }
     if in_quotes {
-        return Err(AnalysisError::Csv {
-            row: record_line,
-            reason: "a quoted field is never closed".into(),
-        });
+        return Err(AnalysisError::Csv { row: record_line, reason: "a quoted field is never closed".into() });
     }
     if !field.is_empty() || !fields.is_empty() || quoted_field {
         fields.push(field);
@@ -109,18 +100,11 @@ mod tests {
 
     #[test]
     fn quotes_crlf_bom_blank_lines() {
-        let r =
-            parse("\u{feff}a,b,c\r\n1,\"x, y\",\"say \"\"hi\"\"\"\r\n\r\n2,,3\n").expect("parses");
+        let r = parse("\u{feff}a,b,c\r\n1,\"x, y\",\"say \"\"hi\"\"\"\r\n\r\n2,,3\n").expect("parses");
         assert_eq!(r.len(), 3);
         assert_eq!(r[0].fields, ["a", "b", "c"]);
         assert_eq!(r[1].fields, ["1", "x, y", "say \"hi\""]);
-        assert_eq!(
-            r[2],
-            Record {
-                line: 4,
-                fields: vec!["2".into(), String::new(), "3".into()]
-            }
-        );
+        assert_eq!(r[2], Record { line: 4, fields: vec!["2".into(), String::new(), "3".into()] });
     }
 
     #[test]

@@ -17,18 +17,11 @@ pub struct Stat {
 pub fn mean_std(values: &[f64]) -> Stat {
     let n = values.len();
     if n == 0 {
-        return Stat {
-            n,
-            mean: f64::NAN,
-            std: f64::NAN,
-        };
+        return Stat { n, mean: f64::NAN, std: f64::NAN };
     }
     let mean = values.iter().sum::<f64>() / n as f64;
-    let std = if n < 2 {
-        f64::NAN
-    } else {
-        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
-    };
+    let std =
+        if n < 2 { f64::NAN } else { (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt() };
     Stat { n, mean, std }
 }
 
@@ -57,8 +50,7 @@ impl Group {
     ) -> Self {
         let trials: Vec<&Trial> = trials.collect();
         let ok: Vec<&&Trial> = trials.iter().filter(|t| t.success).collect();
-        let values =
-            |f: fn(&Trial) -> Option<f64>| ok.iter().filter_map(|t| f(t)).collect::<Vec<f64>>();
+        let values = |f: fn(&Trial) -> Option<f64>| ok.iter().filter_map(|t| f(t)).collect::<Vec<f64>>();
         Self {
             object,
             day,
@@ -89,9 +81,7 @@ pub struct Table1 {
 impl Table1 {
     #[must_use]
     pub fn group(&self, object: Option<Object>, day: Option<u32>) -> Option<&Group> {
-        self.groups
-            .iter()
-            .find(|g| g.object == object && g.day == day)
+        self.groups.iter().find(|g| g.object == object && g.day == day)
     }
 }
 
@@ -99,12 +89,7 @@ impl Table1 {
 pub fn table1(trials: &Trials) -> Table1 {
     let days = trials.days();
     let mut groups = Vec::new();
-    let objects: Vec<Option<Object>> = trials
-        .objects()
-        .into_iter()
-        .map(Some)
-        .chain([None])
-        .collect();
+    let objects: Vec<Option<Object>> = trials.objects().into_iter().map(Some).chain([None]).collect();
     for object in objects {
         let of_object = |t: &&Trial| object.is_none_or(|o| t.object == o);
         for &day in &days {
@@ -112,19 +97,10 @@ pub fn table1(trials: &Trials) -> Table1 {
                 object,
                 Some(day),
                 None,
-                trials
-                    .trials
-                    .iter()
-                    .filter(of_object)
-                    .filter(|t| t.day == day),
+                trials.trials.iter().filter(of_object).filter(|t| t.day == day),
             ));
         }
-        groups.push(Group::of(
-            object,
-            None,
-            None,
-            trials.trials.iter().filter(of_object),
-        ));
+        groups.push(Group::of(object, None, None, trials.trials.iter().filter(of_object)));
     }
     Table1 { days, groups }
 }
@@ -140,10 +116,7 @@ pub fn per_session(trials: &Trials, object: Object) -> Vec<Group> {
                 Some(object),
                 Some(day),
                 Some(session),
-                trials
-                    .trials
-                    .iter()
-                    .filter(|t| t.object == object && t.day == day && t.session == session),
+                trials.trials.iter().filter(|t| t.object == object && t.day == day && t.session == session),
             )
         })
         .collect()
@@ -170,17 +143,11 @@ mod tests {
         let t = table1(&trials);
         let g = t.group(Some(Object::O1), Some(1)).expect("O1 day 1");
         assert_eq!(g.failures_k_of_n(), "1/3");
-        assert!(
-            (g.position_cm.mean - 3.0).abs() < 1e-15,
-            "the failure's 99 is excluded"
-        );
+        assert!((g.position_cm.mean - 3.0).abs() < 1e-15, "the failure's 99 is excluded");
         let all = t.group(Some(Object::O1), None).expect("O1 overall");
         assert_eq!(all.failures_k_of_n(), "1/4");
         assert_eq!(all.position_cm.n, 3);
-        assert_eq!(
-            t.group(None, None).expect("everything").failures_k_of_n(),
-            "2/6"
-        );
+        assert_eq!(t.group(None, None).expect("everything").failures_k_of_n(), "2/6");
         let s = per_session(&trials, Object::O2);
         assert_eq!(s.len(), 2);
         assert_eq!(s[1].failures, 1);

@@ -21,24 +21,11 @@ pub enum AnalysisError {
     #[error("row 1, column {index} ('{column}'): the column appears more than once")]
     DuplicateColumn { column: String, index: usize },
     #[error("row {row}: {got} fields, but the header has {expected}")]
-    FieldCount {
-        row: usize,
-        expected: usize,
-        got: usize,
-    },
+    FieldCount { row: usize, expected: usize, got: usize },
     #[error("row {row}, column '{column}': '{value}' is not a number")]
-    NotNumeric {
-        row: usize,
-        column: &'static str,
-        value: String,
-    },
+    NotNumeric { row: usize, column: &'static str, value: String },
     #[error("row {row}, column '{column}': {reason} (got '{value}')")]
-    BadValue {
-        row: usize,
-        column: &'static str,
-        value: String,
-        reason: &'static str,
-    },
+    BadValue { row: usize, column: &'static str, value: String, reason: &'static str },
     #[error("row {row}, column 'object': unknown object '{value}' (expected O1, O2 or O3)")]
     UnknownObject { row: usize, value: String },
     #[error("row 1: the header is there but no trial follows (rows 2… are empty)")]
@@ -46,33 +33,17 @@ pub enum AnalysisError {
     #[error(
         "rows {first_row}–{last_row}, column '{column}': every trial has {column} {level}; the two-way ANOVA needs at least two levels of {factor}"
     )]
-    OneLevel {
-        column: &'static str,
-        factor: &'static str,
-        level: String,
-        first_row: usize,
-        last_row: usize,
-    },
+    OneLevel { column: &'static str, factor: &'static str, level: String, first_row: usize, last_row: usize },
     #[error(
         "rows {first_row} and {second_row}: the same trial (day {day}, session {session}, object {object}, repetition {repetition}) appears twice"
     )]
-    DuplicateTrial {
-        first_row: usize,
-        second_row: usize,
-        day: u32,
-        session: u32,
-        object: String,
-        repetition: u32,
-    },
+    DuplicateTrial { first_row: usize, second_row: usize, day: u32, session: u32, object: String, repetition: u32 },
     #[error("writing the report: {0}")]
     Output(String),
 }
 
 impl AnalysisError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io {
-            path: path.into(),
-            source,
-        }
+        Self::Io { path: path.into(), source }
     }
 }

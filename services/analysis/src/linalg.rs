@@ -25,11 +25,7 @@ pub fn least_squares(x: &[Vec<f64>], y: &[f64]) -> Fit {
             continue;
         }
         // Householder vector v = x + sign(x0)‖x‖e0 on rows rank.., reflecting column j onto e0.
-        let alpha = if cols[j][rank] >= 0.0 {
-            -tail_norm
-        } else {
-            tail_norm
-        };
+        let alpha = if cols[j][rank] >= 0.0 { -tail_norm } else { tail_norm };
         let mut v: Vec<f64> = cols[j][rank..].to_vec();
         v[0] -= alpha;
         let vnorm2: f64 = v.iter().map(|a| a * a).sum();
@@ -51,11 +47,7 @@ pub fn least_squares(x: &[Vec<f64>], y: &[f64]) -> Fit {
         rank += 1;
     }
     let rss = r[rank.min(n)..].iter().map(|v| v * v).sum();
-    Fit {
-        rss,
-        rank,
-        columns: x.len(),
-    }
+    Fit { rss, rank, columns: x.len() }
 }
 
 #[cfg(test)]

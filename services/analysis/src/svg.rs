@@ -12,20 +12,13 @@ pub struct Svg {
 /// Escapes text for XML.
 #[must_use]
 pub fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
 impl Svg {
     #[must_use]
     pub fn new(width: f64, height: f64) -> Self {
-        Self {
-            width,
-            height,
-            body: String::new(),
-        }
+        Self { width, height, body: String::new() }
     }
 
     pub fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, style: &str) {
@@ -38,22 +31,12 @@ impl Svg {
     }
 
     pub fn line(&mut self, x1: f64, y1: f64, x2: f64, y2: f64, style: &str) {
-        let _ = writeln!(
-            self.body,
-            r#"<line x1="{x1:.2}" y1="{y1:.2}" x2="{x2:.2}" y2="{y2:.2}" {style}/>"#
-        );
+        let _ = writeln!(self.body, r#"<line x1="{x1:.2}" y1="{y1:.2}" x2="{x2:.2}" y2="{y2:.2}" {style}/>"#);
     }
 
     pub fn polygon(&mut self, points: &[(f64, f64)], style: &str) {
-        let pts: Vec<String> = points
-            .iter()
-            .map(|(x, y)| format!("{x:.2},{y:.2}"))
-            .collect();
-        let _ = writeln!(
-            self.body,
-            r#"<polygon points="{}" {style}/>"#,
-            pts.join(" ")
-        );
+        let pts: Vec<String> = points.iter().map(|(x, y)| format!("{x:.2},{y:.2}")).collect();
+        let _ = writeln!(self.body, r#"<polygon points="{}" {style}/>"#, pts.join(" "));
     }
 
     /// Text; `anchor` is start, middle or end.
@@ -94,18 +77,10 @@ impl Svg {
 /// (a multiple of the step ≥ `max`).
 #[must_use]
 pub fn nice_axis(max: f64, n: usize) -> (f64, f64) {
-    let max = if max.is_finite() && max > 0.0 {
-        max
-    } else {
-        1.0
-    };
+    let max = if max.is_finite() && max > 0.0 { max } else { 1.0 };
     let raw = max / n.max(1) as f64;
     let mag = 10_f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0]
-        .into_iter()
-        .map(|m| m * mag)
-        .find(|s| *s >= raw)
-        .unwrap_or(10.0 * mag);
+    let step = [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag);
     (step, (max / step).ceil() * step)
 }
 
@@ -125,10 +100,6 @@ mod tests {
         let mut s = Svg::new(10.0, 10.0);
         s.text(1.0, 2.0, 8.0, "start", "x > y");
         let out = s.finish("t");
-        assert!(
-            out.starts_with("<?xml")
-                && out.contains("x &gt; y")
-                && out.trim_end().ends_with("</svg>")
-        );
+        assert!(out.starts_with("<?xml") && out.contains("x &gt; y") && out.trim_end().ends_with("</svg>"));
     }
 }

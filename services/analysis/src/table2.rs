@@ -15,12 +15,8 @@ pub enum Variable {
 }
 
 impl Variable {
-    pub const ALL: [Variable; 4] = [
-        Variable::PositionError,
-        Variable::OrientationError,
-        Variable::CompletionTime,
-        Variable::Failures,
-    ];
+    pub const ALL: [Variable; 4] =
+        [Variable::PositionError, Variable::OrientationError, Variable::CompletionTime, Variable::Failures];
 
     /// As the paper's table names it.
     #[must_use]
@@ -68,18 +64,12 @@ pub fn table2(trials: &Trials) -> Vec<VariableAnova> {
     Variable::ALL
         .iter()
         .map(|&variable| {
-            let rows: Vec<(&Trial, f64)> = trials
-                .trials
-                .iter()
-                .filter_map(|t| variable.value(t).map(|v| (t, v)))
-                .collect();
+            let rows: Vec<(&Trial, f64)> =
+                trials.trials.iter().filter_map(|t| variable.value(t).map(|v| (t, v))).collect();
             let objects: Vec<_> = rows.iter().map(|(t, _)| t.object).collect();
             let days: Vec<_> = rows.iter().map(|(t, _)| t.day).collect();
             let y: Vec<f64> = rows.iter().map(|(_, v)| *v).collect();
-            VariableAnova {
-                variable,
-                result: two_way(&objects, &days, &y),
-            }
+            VariableAnova { variable, result: two_way(&objects, &days, &y) }
         })
         .collect()
 }

@@ -11,11 +11,7 @@ use crate::{
 };
 
 fn fixed(v: f64, decimals: usize) -> String {
-    if v.is_finite() {
-        format!("{v:.decimals$}")
-    } else {
-        "—".into()
-    }
+    if v.is_finite() { format!("{v:.decimals$}") } else { "—".into() }
 }
 
 /// Full precision for CSV (shortest representation that reads back to the same double).
@@ -63,21 +59,12 @@ pub fn table1_markdown(t: &Table1) -> String {
         ("Completion time std dev [s]", |g| g.time_s, false),
     ];
     for (label, stat, mean) in rows {
-        let cells: Vec<String> = groups
-            .iter()
-            .map(|g| fixed(if mean { stat(g).mean } else { stat(g).std }, 2))
-            .collect();
+        let cells: Vec<String> =
+            groups.iter().map(|g| fixed(if mean { stat(g).mean } else { stat(g).std }, 2)).collect();
         let _ = writeln!(s, "| {label} | {} |", cells.join(" | "));
     }
-    let _ = writeln!(
-        s,
-        "| Failures | {} |",
-        groups
-            .iter()
-            .map(|g| g.failures_k_of_n())
-            .collect::<Vec<_>>()
-            .join(" | ")
-    );
+    let _ =
+        writeln!(s, "| Failures | {} |", groups.iter().map(|g| g.failures_k_of_n()).collect::<Vec<_>>().join(" | "));
     s
 }
 
@@ -111,39 +98,22 @@ pub fn table1_csv(t: &Table1) -> String {
 /// Table II as Markdown: one block per variable, as in the paper.
 #[must_use]
 pub fn table2_markdown(anovas: &[VariableAnova]) -> String {
-    let mut s = String::from(
-        "| Variable | Sum of Squares | df | F-value | p-value |\n|---|---:|---:|---:|---:|\n",
-    );
+    let mut s = String::from("| Variable | Sum of Squares | df | F-value | p-value |\n|---|---:|---:|---:|---:|\n");
     for a in anovas {
         match &a.result {
             Ok(table) => {
-                let _ = writeln!(
-                    s,
-                    "| **{}** (n = {}) | | | | |",
-                    a.variable.label(),
-                    table.n
-                );
+                let _ = writeln!(s, "| **{}** (n = {}) | | | | |", a.variable.label(), table.n);
                 for r in &table.rows {
                     let (f, p) = if r.term == TERM_RESIDUAL {
                         (String::new(), String::new())
                     } else {
                         (fixed(r.f, 3), fixed(r.p, 3))
                     };
-                    let _ = writeln!(
-                        s,
-                        "| {} | {} | {} | {f} | {p} |",
-                        r.term,
-                        fixed(r.sum_sq, 2),
-                        fixed(r.df, 0)
-                    );
+                    let _ = writeln!(s, "| {} | {} | {} | {f} | {p} |", r.term, fixed(r.sum_sq, 2), fixed(r.df, 0));
                 }
             }
             Err(why) => {
-                let _ = writeln!(
-                    s,
-                    "| **{}** | not computed: {why} | | | |",
-                    a.variable.label()
-                );
+                let _ = writeln!(s, "| **{}** | not computed: {why} | | | |", a.variable.label());
             }
         }
     }
@@ -175,12 +145,7 @@ pub fn table2_csv(anovas: &[VariableAnova]) -> String {
                 }
             }
             Err(why) => {
-                let _ = writeln!(
-                    s,
-                    "{},,,,,,,{}",
-                    a.variable.column(),
-                    quote(&why.to_string())
-                );
+                let _ = writeln!(s, "{},,,,,,,{}", a.variable.column(), quote(&why.to_string()));
             }
         }
     }

@@ -22,19 +22,14 @@ struct Reference {
 }
 
 fn references() -> Vec<Reference> {
-    let text =
-        std::fs::read_to_string(fixtures().join("anova_reference.csv")).expect("reference file");
+    let text = std::fs::read_to_string(fixtures().join("anova_reference.csv")).expect("reference file");
     let records = teleop_analysis::csv::parse(&text).expect("reference CSV parses");
     records
         .iter()
         .skip(1)
         .map(|r| {
             let num = |i: usize| {
-                if r.fields[i].is_empty() {
-                    None
-                } else {
-                    Some(r.fields[i].parse::<f64>().expect("number"))
-                }
+                if r.fields[i].is_empty() { None } else { Some(r.fields[i].parse::<f64>().expect("number")) }
             };
             Reference {
                 fixture: r.fields[0].clone(),
@@ -55,36 +50,20 @@ fn anova_matches_statsmodels_on_every_fixture() {
     for fixture in ["balanced.csv", "unbalanced.csv", "uneven.csv"] {
         let trials = trials::load(&fixtures().join(fixture)).expect("fixture is valid");
         for anova in table2(&trials) {
-            let expected: Vec<&Reference> = refs
-                .iter()
-                .filter(|r| r.fixture == fixture && r.variable == anova.variable.column())
-                .collect();
+            let expected: Vec<&Reference> =
+                refs.iter().filter(|r| r.fixture == fixture && r.variable == anova.variable.column()).collect();
             let Ok(table) = &anova.result else {
-                assert!(
-                    expected.is_empty(),
-                    "{fixture} {:?}: statsmodels computed it, we did not",
-                    anova.variable
-                );
+                assert!(expected.is_empty(), "{fixture} {:?}: statsmodels computed it, we did not", anova.variable);
                 continue;
             };
             if expected.is_empty() {
                 // Only the all-successful fixture's failures, which statsmodels leaves undefined.
-                assert_eq!(
-                    (fixture, anova.variable.column()),
-                    ("balanced.csv", "failures")
-                );
+                assert_eq!((fixture, anova.variable.column()), ("balanced.csv", "failures"));
                 continue;
             }
-            assert_eq!(
-                expected.len(),
-                table.rows.len(),
-                "{fixture} {:?}",
-                anova.variable
-            );
+            assert_eq!(expected.len(), table.rows.len(), "{fixture} {:?}", anova.variable);
             for r in expected {
-                let row = table
-                    .row(&r.term)
-                    .unwrap_or_else(|| panic!("{fixture}: no row {}", r.term));
+                let row = table.row(&r.term).unwrap_or_else(|| panic!("{fixture}: no row {}", r.term));
                 assert_eq!(table.n, r.n, "{fixture} {} n", r.variable);
                 let ours = [row.sum_sq, row.df, row.f, row.p];
                 for (k, (mine, theirs)) in ours.iter().zip(r.values).enumerate() {
@@ -99,12 +78,7 @@ fn anova_matches_statsmodels_on_every_fixture() {
                             );
                             checked += 1;
                         }
-                        None => assert!(
-                            mine.is_nan(),
-                            "{fixture} {} {} {what} should be empty",
-                            r.variable,
-                            r.term
-                        ),
+                        None => assert!(mine.is_nan(), "{fixture} {} {} {what} should be empty", r.variable, r.term),
                     }
                 }
             }
@@ -130,9 +104,6 @@ fn the_f_tail_matches_scipy() {
     ];
     for (f, d1, d2, p) in cases {
         let ours = teleop_analysis::fdist::f_sf(f, d1, d2);
-        assert!(
-            (ours - p).abs() <= 1e-9 * p,
-            "F({d1}, {d2}) > {f}: {ours} vs {p}"
-        );
+        assert!((ours - p).abs() <= 1e-9 * p, "F({d1}, {d2}) > {f}: {ours} vs {p}");
     }
 }

@@ -42,7 +42,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 /// Estimates the footprint pose (centre on the table, x axis along the long side) and the
 /// box's size from a mesh.
 pub fn estimate(mesh: &v1::ShapeMesh, config: &MeshPoseConfig) -> Result<v1::PoseEstimate, MeshPoseError> {
-    if mesh.vertices_m.len() % 3 != 0 {
+    if !mesh.vertices_m.len().is_multiple_of(3) {
         return Err(MeshPoseError::Malformed("vertex array length is not a multiple of 3"));
     }
     let n = mesh.vertices_m.len() / 3;

@@ -316,9 +316,10 @@ impl ArmCore {
                 Latch::ReEnable { seen_disabled } => seen_disabled && c.msg.enable,
             };
             if !c.msg.enable
-                && let Latch::ReEnable { .. } = latch {
-                    self.latch = Some(Latch::ReEnable { seen_disabled: true });
-                }
+                && let Latch::ReEnable { .. } = latch
+            {
+                self.latch = Some(Latch::ReEnable { seen_disabled: true });
+            }
             if resume && !self.protective && self.streaming {
                 self.latch = None;
                 if let Err(e) = self.ik.reset(&self.out_q) {

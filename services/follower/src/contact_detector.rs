@@ -17,7 +17,9 @@ use std::{path::PathBuf, time::Duration};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
-use teleop_bus::{Bus, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, now_ns, service::ServiceError};
+use teleop_bus::{
+    Bus, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, now_ns, service::ServiceError,
+};
 use teleop_kinematics::{LinkId, Model, Poses, names};
 use teleop_msgs::v1;
 use tracing::warn;
@@ -45,7 +47,15 @@ pub struct ContactDetectorConfig {
 
 impl Default for ContactDetectorConfig {
     fn default() -> Self {
-        Self { min_spacing_m: 0.01, robot_base_xyz_m: [0.0; 3], robot_base_yaw_rad: 0.0, urdf: None, skin_offset_m: 0.0, max_state_age_ms: 200.0, max_kept: 20_000 }
+        Self {
+            min_spacing_m: 0.01,
+            robot_base_xyz_m: [0.0; 3],
+            robot_base_yaw_rad: 0.0,
+            urdf: None,
+            skin_offset_m: 0.0,
+            max_state_age_ms: 200.0,
+            max_kept: 20_000,
+        }
     }
 }
 
@@ -95,7 +105,10 @@ pub struct ContactDetector {
 
 impl std::fmt::Debug for ContactDetector {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ContactDetector").field("kept", &self.kept.len()).field("counters", &self.counters).finish_non_exhaustive()
+        f.debug_struct("ContactDetector")
+            .field("kept", &self.kept.len())
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
     }
 }
 
@@ -110,7 +123,10 @@ fn finger_index(f: i32) -> Option<usize> {
 }
 
 fn finger_enum(i: usize) -> v1::Finger {
-    [v1::Finger::Index, v1::Finger::Middle, v1::Finger::Ring, v1::Finger::Thumb].get(i).copied().unwrap_or(v1::Finger::Unspecified)
+    [v1::Finger::Index, v1::Finger::Middle, v1::Finger::Ring, v1::Finger::Thumb]
+        .get(i)
+        .copied()
+        .unwrap_or(v1::Finger::Unspecified)
 }
 
 impl ContactDetector {
@@ -137,7 +153,9 @@ impl ContactDetector {
         for (d, n) in hand_dofs.iter_mut().zip(names::HAND_JOINTS) {
             *d = dof(n)?;
         }
-        let taxels: [Vec<LinkId>; 4] = std::array::from_fn(|f| (0..).map_while(|k| names::taxel_frame(f, k).and_then(|n| model.frame(&n).ok())).collect());
+        let taxels: [Vec<LinkId>; 4] = std::array::from_fn(|f| {
+            (0..).map_while(|k| names::taxel_frame(f, k).and_then(|n| model.frame(&n).ok())).collect()
+        });
         if taxels.iter().any(Vec::is_empty) {
             return Err("the robot description has no taxel frames (<finger>_taxel_<k>)".into());
         }
@@ -145,7 +163,18 @@ impl ContactDetector {
             Translation3::new(cfg.robot_base_xyz_m[0], cfg.robot_base_xyz_m[1], cfg.robot_base_xyz_m[2]),
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), cfg.robot_base_yaw_rad),
         );
-        Ok(Self { poses: model.new_poses(), q: model.reference_configuration(), model, arm_dofs, hand_dofs, taxels, base, kept: Vec::new(), counters: DetectorCounters::default(), cfg })
+        Ok(Self {
+            poses: model.new_poses(),
+            q: model.reference_configuration(),
+            model,
+            arm_dofs,
+            hand_dofs,
+            taxels,
+            base,
+            kept: Vec::new(),
+            counters: DetectorCounters::default(),
+            cfg,
+        })
     }
 
     /// Forgets the kept points (a new trial).
@@ -165,7 +194,14 @@ impl ContactDetector {
         self.taxels.get(f)?.get(k).map(|id| self.base * self.poses.get(*id))
     }
 
-    fn check_state(what: &'static str, stamp_ns: i64, now: i64, max_age_ms: f64, len: usize, want: usize) -> Result<(), DetectError> {
+    fn check_state(
+        what: &'static str,
+        stamp_ns: i64,
+        now: i64,
+        max_age_ms: f64,
+        len: usize,
+        want: usize,
+    ) -> Result<(), DetectError> {
         if len != want {
             return Err(DetectError::BadState(what, len));
         }
@@ -178,7 +214,13 @@ impl ContactDetector {
     }
 
     /// The new contact points of `frame`. `now_ns` is the time the state ages are measured at.
-    pub fn detect(&mut self, frame: &v1::TactileFrame, arm: Option<&v1::ArmState>, hand: Option<&v1::HandState>, now: i64) -> Result<Vec<v1::ContactPoint>, DetectError> {
+    pub fn detect(
+        &mut self,
+        frame: &v1::TactileFrame,
+        arm: Option<&v1::ArmState>,
+        hand: Option<&v1::HandState>,
+        now: i64,
+    ) -> Result<Vec<v1::ContactPoint>, DetectError> {
         self.counters.frames += 1;
         let touching: Vec<&v1::TactileSensor> = frame.sensors.iter().filter(|s| s.in_contact).collect();
         if touching.is_empty() {
@@ -191,12 +233,26 @@ impl ContactDetector {
         result
     }
 
-    fn place(&mut self, touching: &[&v1::TactileSensor], frame: &v1::TactileFrame, arm: Option<&v1::ArmState>, hand: Option<&v1::HandState>, now: i64) -> Result<Vec<v1::ContactPoint>, DetectError> {
+    fn place(
+        &mut self,
+        touching: &[&v1::TactileSensor],
+        frame: &v1::TactileFrame,
+        arm: Option<&v1::ArmState>,
+        hand: Option<&v1::HandState>,
+        now: i64,
+    ) -> Result<Vec<v1::ContactPoint>, DetectError> {
         let arm = arm.ok_or(DetectError::NoArmState)?;
         let hand = hand.ok_or(DetectError::NoHandState)?;
         let stamp = |h: &Option<v1::Header>| h.as_ref().map_or(0, |h| h.stamp_ns);
         Self::check_state("arm", stamp(&arm.header), now, self.cfg.max_state_age_ms, arm.joint_positions_rad.len(), 6)?;
-        Self::check_state("hand", stamp(&hand.header), now, self.cfg.max_state_age_ms, hand.joint_positions_rad.len(), 16)?;
+        Self::check_state(
+            "hand",
+            stamp(&hand.header),
+            now,
+            self.cfg.max_state_age_ms,
+            hand.joint_positions_rad.len(),
+            16,
+        )?;
         for (d, v) in self.arm_dofs.iter().zip(&arm.joint_positions_rad) {
             self.q[*d] = *v;
         }
@@ -318,18 +374,37 @@ mod tests {
 
     fn states(now: i64) -> (v1::ArmState, v1::HandState) {
         let h = Some(v1::Header { stamp_ns: now, ..v1::Header::default() });
-        let arm = v1::ArmState { header: h.clone(), joint_positions_rad: vec![0.0, -1.2, 1.5, -1.8, -1.57, 0.0], ..v1::ArmState::default() };
+        let arm = v1::ArmState {
+            header: h.clone(),
+            joint_positions_rad: vec![0.0, -1.2, 1.5, -1.8, -1.57, 0.0],
+            ..v1::ArmState::default()
+        };
         let hand = v1::HandState { header: h, joint_positions_rad: vec![0.3; 16], ..v1::HandState::default() };
         (arm, hand)
     }
 
     fn touch(finger: v1::Finger, taxel: u32) -> v1::TactileFrame {
-        v1::TactileFrame { header: None, sensors: vec![v1::TactileSensor { finger: finger as i32, rows: 2, cols: 2, in_contact: true, contact_taxel: taxel, normal_force_n: 1.0, ..v1::TactileSensor::default() }] }
+        v1::TactileFrame {
+            header: None,
+            sensors: vec![v1::TactileSensor {
+                finger: finger as i32,
+                rows: 2,
+                cols: 2,
+                in_contact: true,
+                contact_taxel: taxel,
+                normal_force_n: 1.0,
+                ..v1::TactileSensor::default()
+            }],
+        }
     }
 
     #[test]
     fn a_touch_is_placed_at_the_taxel_frame_and_spacing_is_kept() {
-        let mut d = ContactDetector::new(ContactDetectorConfig { robot_base_xyz_m: [0.1, 0.0, 0.0], ..ContactDetectorConfig::default() }).expect("model");
+        let mut d = ContactDetector::new(ContactDetectorConfig {
+            robot_base_xyz_m: [0.1, 0.0, 0.0],
+            ..ContactDetectorConfig::default()
+        })
+        .expect("model");
         let now = 1_000_000_000_000;
         let (arm, hand) = states(now);
         let pts = d.detect(&touch(v1::Finger::Index, 2), Some(&arm), Some(&hand), now).expect("placed");
@@ -345,7 +420,8 @@ mod tests {
         }
         let mut poses = model.new_poses();
         model.forward_kinematics(&q, &mut poses).expect("fk");
-        let want = poses.get(model.frame("index_taxel_2").expect("frame")).translation.vector + Vector3::new(0.1, 0.0, 0.0);
+        let want =
+            poses.get(model.frame("index_taxel_2").expect("frame")).translation.vector + Vector3::new(0.1, 0.0, 0.0);
         let p = pts[0].position_m.as_ref().expect("position");
         assert!((Vector3::new(p.x, p.y, p.z) - want).norm() < 1e-12);
         assert_eq!(pts[0].finger, v1::Finger::Index as i32);
@@ -353,7 +429,11 @@ mod tests {
         assert!(d.detect(&touch(v1::Finger::Index, 2), Some(&arm), Some(&hand), now).expect("ok").is_empty());
         assert_eq!(d.detect(&touch(v1::Finger::Thumb, 0), Some(&arm), Some(&hand), now).expect("ok").len(), 1);
         d.reset();
-        assert_eq!(d.detect(&touch(v1::Finger::Index, 2), Some(&arm), Some(&hand), now).expect("ok").len(), 1, "kept points forgotten on reset");
+        assert_eq!(
+            d.detect(&touch(v1::Finger::Index, 2), Some(&arm), Some(&hand), now).expect("ok").len(),
+            1,
+            "kept points forgotten on reset"
+        );
     }
 
     #[test]

@@ -22,13 +22,10 @@ use std::{
 
 use serde::{Deserialize, Serialize};
 use teleop_bus::{
-    Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys,
-    service::ServiceError,
+    Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, service::ServiceError,
 };
 use teleop_msgs::v1;
-use teleop_shape::{
-    Bounds3, CapPolicy, GpConfig, GridSpec, Reconstruction, ShapeError, ShapeEstimator, SpherePrior,
-};
+use teleop_shape::{Bounds3, CapPolicy, GpConfig, GridSpec, Reconstruction, ShapeError, ShapeEstimator, SpherePrior};
 use tracing::{debug, info, warn};
 
 pub const SERVICE: &str = "gp";
@@ -97,10 +94,7 @@ impl GpEstimatorConfig {
         };
         gp.validate()?;
         if !(self.max_rate_hz.is_finite() && self.max_rate_hz > 0.0) {
-            return Err(ShapeError::InvalidParameter {
-                what: "max_rate_hz",
-                value: self.max_rate_hz,
-            });
+            return Err(ShapeError::InvalidParameter { what: "max_rate_hz", value: self.max_rate_hz });
         }
         Ok((gp, prior, grid))
     }
@@ -159,9 +153,7 @@ struct Shared {
 
 impl Shared {
     fn lock(&self) -> MutexGuard<'_, Inbox> {
-        self.inbox
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
+        self.inbox.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 }
 
@@ -191,22 +183,10 @@ fn trial_prior(state: &v1::TrialState) -> Option<SpherePrior> {
 }
 
 #[allow(clippy::cast_possible_truncation)]
-fn to_message(
-    rec: &Reconstruction,
-    revision: u64,
-    prior: SpherePrior,
-    valid_ns: i64,
-) -> v1::ShapeMesh {
-    let flat = |v: &[[f64; 3]]| {
-        v.iter()
-            .flat_map(|p| p.map(|x| x as f32))
-            .collect::<Vec<f32>>()
-    };
+fn to_message(rec: &Reconstruction, revision: u64, prior: SpherePrior, valid_ns: i64) -> v1::ShapeMesh {
+    let flat = |v: &[[f64; 3]]| v.iter().flat_map(|p| p.map(|x| x as f32)).collect::<Vec<f32>>();
     v1::ShapeMesh {
-        header: Some(v1::Header {
-            valid_ns,
-            ..v1::Header::default()
-        }),
+        header: Some(v1::Header { valid_ns, ..v1::Header::default() }),
         vertices_m: flat(&rec.mesh.vertices),
         indices: rec.mesh.triangles.iter().flatten().copied().collect(),
         variance: rec.mesh.variance.iter().map(|v| *v as f32).collect(),
@@ -214,11 +194,7 @@ fn to_message(
         is_prior: rec.is_prior,
         contact_count: u32::try_from(rec.contact_count).unwrap_or(u32::MAX),
         revision,
-        prior_center_m: Some(v1::Vector3 {
-            x: prior.center_m[0],
-            y: prior.center_m[1],
-            z: prior.center_m[2],
-        }),
+        prior_center_m: Some(v1::Vector3 { x: prior.center_m[0], y: prior.center_m[1], z: prior.center_m[2] }),
         prior_radius_m: prior.radius_m,
         stage_ms: rec.times.as_array().to_vec(),
     }
@@ -241,13 +217,11 @@ fn worker(
         let inbox = {
             let mut guard = shared.lock();
             loop {
-                if guard.stop || guard.reset || guard.prior.is_some() || !guard.contacts.is_empty()
-                {
+                if guard.stop || guard.reset || guard.prior.is_some() || !guard.contacts.is_empty() {
                     break;
                 }
                 let wait = if dirty {
-                    let due = last_publish
-                        .map_or(Duration::ZERO, |t| min_interval.saturating_sub(t.elapsed()));
+                    let due = last_publish.map_or(Duration::ZERO, |t| min_interval.saturating_sub(t.elapsed()));
                     if due.is_zero() {
                         break;
                     }
@@ -279,18 +253,10 @@ fn worker(
         }
         if !inbox.contacts.is_empty() {
             let report = estimator.add_contacts(&inbox.contacts);
-            counters
-                .contacts_added
-                .fetch_add(report.added as u64, Relaxed);
-            counters
-                .contacts_merged
-                .fetch_add(report.merged as u64, Relaxed);
-            counters
-                .contacts_evicted
-                .fetch_add(report.evicted as u64, Relaxed);
-            counters
-                .contacts_rejected
-                .fetch_add(report.rejected.len() as u64, Relaxed);
+            counters.contacts_added.fetch_add(report.added as u64, Relaxed);
+            counters.contacts_merged.fetch_add(report.merged as u64, Relaxed);
+            counters.contacts_evicted.fetch_add(report.evicted as u64, Relaxed);
+            counters.contacts_rejected.fetch_add(report.rejected.len() as u64, Relaxed);
             for (_, e) in report.rejected.iter().take(1) {
                 debug!("contact refused: {e}");
             }
@@ -330,10 +296,7 @@ impl GpEstimatorService {
     /// Checks the configuration now, so a bad file fails at start-up with a clear message.
     pub fn new(config: GpEstimatorConfig) -> Result<Self, ShapeError> {
         config.resolve()?;
-        Ok(Self {
-            config,
-            counters: Arc::new(GpCounters::default()),
-        })
+        Ok(Self { config, counters: Arc::new(GpCounters::default()) })
     }
 
     /// Live counters (tests and the health report read them).
@@ -355,31 +318,19 @@ impl Service for GpEstimatorService {
         let _presence = bus.declare_presence(SERVICE).await?;
         let mut health = HealthReporter::new(&bus, SERVICE).await?;
         let publisher = bus.publisher(&keys::SHAPE_MESH, SERVICE).await?;
-        let contacts = bus
-            .subscriber(&keys::CONTACTS, SubscribeOptions::default().queue(8192))
-            .await?;
-        let commands = bus
-            .subscriber(&keys::TRIAL_COMMAND, SubscribeOptions::default().queue(64))
-            .await?;
-        let states = bus
-            .subscriber(&keys::TRIAL_STATE, SubscribeOptions::latest())
-            .await?;
+        let contacts = bus.subscriber(&keys::CONTACTS, SubscribeOptions::default().queue(8192)).await?;
+        let commands = bus.subscriber(&keys::TRIAL_COMMAND, SubscribeOptions::default().queue(64)).await?;
+        let states = bus.subscriber(&keys::TRIAL_STATE, SubscribeOptions::latest()).await?;
 
         let shared = Arc::new(Shared::default());
         let min_interval = Duration::from_secs_f64(1.0 / self.config.max_rate_hz);
         let worker_alive = Arc::new(AtomicBool::new(true));
         let thread = {
-            let (shared, counters, alive) = (
-                Arc::clone(&shared),
-                Arc::clone(&counters),
-                Arc::clone(&worker_alive),
-            );
-            std::thread::Builder::new()
-                .name("gp-estimator".into())
-                .spawn(move || {
-                    worker(estimator, &shared, &publisher, &counters, min_interval);
-                    alive.store(false, Relaxed);
-                })?
+            let (shared, counters, alive) = (Arc::clone(&shared), Arc::clone(&counters), Arc::clone(&worker_alive));
+            std::thread::Builder::new().name("gp-estimator".into()).spawn(move || {
+                worker(estimator, &shared, &publisher, &counters, min_interval);
+                alive.store(false, Relaxed);
+            })?
         };
         info!(grid = self.config.grid, "gp estimator running");
         let mut current_prior = prior;
@@ -469,27 +420,14 @@ mod tests {
 
     async fn two_sites() -> (Bus, Bus) {
         let port = free_loopback_port().expect("free port");
-        let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port))
-            .await
-            .expect("follower");
-        let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port))
-            .await
-            .expect("leader");
+        let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await.expect("follower");
+        let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await.expect("leader");
         // Wait until the leader's trial commands reach the follower: the peers are connected.
-        let probe = follower
-            .subscriber(&keys::TRIAL_COMMAND, SubscribeOptions::default())
-            .await
-            .expect("sub");
-        let publisher = leader
-            .publisher(&keys::TRIAL_COMMAND, "experiment")
-            .await
-            .expect("pub");
+        let probe = follower.subscriber(&keys::TRIAL_COMMAND, SubscribeOptions::default()).await.expect("sub");
+        let publisher = leader.publisher(&keys::TRIAL_COMMAND, "experiment").await.expect("pub");
         let deadline = Instant::now() + WAIT;
         loop {
-            publisher
-                .put(&mut v1::TrialCommand::default())
-                .await
-                .expect("put");
+            publisher.put(&mut v1::TrialCommand::default()).await.expect("put");
             if probe.recv_timeout(Duration::from_millis(100)).await.is_ok() {
                 break;
             }
@@ -517,17 +455,9 @@ mod tests {
 
     fn to_mesh(msg: &v1::ShapeMesh) -> Mesh {
         Mesh {
-            vertices: msg
-                .vertices_m
-                .chunks(3)
-                .map(|c| [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])])
-                .collect(),
+            vertices: msg.vertices_m.chunks(3).map(|c| [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]).collect(),
             triangles: msg.indices.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            normals: msg
-                .normals
-                .chunks(3)
-                .map(|c| [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])])
-                .collect(),
+            normals: msg.normals.chunks(3).map(|c| [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])]).collect(),
             variance: msg.variance.iter().map(|v| f64::from(*v)).collect(),
         }
     }
@@ -538,11 +468,7 @@ mod tests {
             points: points
                 .iter()
                 .map(|p| v1::ContactPoint {
-                    position_m: Some(v1::Vector3 {
-                        x: p[0],
-                        y: p[1],
-                        z: p[2],
-                    }),
+                    position_m: Some(v1::Vector3 { x: p[0], y: p[1], z: p[2] }),
                     stamp_ns: teleop_bus::now_ns(),
                     ..v1::ContactPoint::default()
                 })
@@ -553,10 +479,7 @@ mod tests {
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn mesh_converges_to_the_box_under_a_fast_contact_stream() {
         let (leader, follower) = two_sites().await;
-        let meshes = leader
-            .subscriber(&keys::SHAPE_MESH, SubscribeOptions::default().queue(1024))
-            .await
-            .expect("sub");
+        let meshes = leader.subscriber(&keys::SHAPE_MESH, SubscribeOptions::default().queue(1024)).await.expect("sub");
         let service = GpEstimatorService::new(scene_config(40)).expect("config");
         let counters = service.counters();
         let shutdown = Shutdown::new();
@@ -573,10 +496,7 @@ mod tests {
 
         // 400 contacts/s: 5 per message every 12.5 ms, 240 contacts in 0.6 s, plus bad ones.
         let contacts = scene.contacts(240, 5);
-        let publisher = follower
-            .publisher(&keys::CONTACTS, "contacts")
-            .await
-            .expect("pub");
+        let publisher = follower.publisher(&keys::CONTACTS, "contacts").await.expect("pub");
         let started = Instant::now();
         let mut sent_messages = 0u64;
         for chunk in contacts.chunks(5) {
@@ -591,39 +511,23 @@ mod tests {
         let streaming_s = started.elapsed().as_secs_f64();
 
         // The newest contacts are in the mesh once the stream stops.
-        let last = next_mesh(&meshes, "with every contact", |m| {
-            m.contact_count as usize == contacts.len()
-        })
-        .await;
+        let last = next_mesh(&meshes, "with every contact", |m| m.contact_count as usize == contacts.len()).await;
         let total_s = started.elapsed().as_secs_f64();
         assert!(!last.is_prior);
         let stats = meshes.stats().snapshot();
         // At most 20 Hz: the worker starts an update at most every 50 ms (one slack for the prior).
         #[allow(clippy::cast_precision_loss)]
         let received = (stats.received.saturating_sub(1)) as f64;
-        assert!(
-            received <= total_s * 20.0 + 2.0,
-            "{received} meshes in {total_s:.2} s"
-        );
-        assert!(
-            received >= 2.0,
-            "meshes should follow the stream, got {received}"
-        );
+        assert!(received <= total_s * 20.0 + 2.0, "{received} meshes in {total_s:.2} s");
+        assert!(received >= 2.0, "meshes should follow the stream, got {received}");
         assert_eq!(counters.messages.load(Relaxed), sent_messages);
         assert_eq!(counters.contacts_bad.load(Relaxed), 3);
         assert_eq!(counters.contacts_added.load(Relaxed), contacts.len() as u64);
         // Revisions increase; the mesh is the box.
         assert!(last.revision > 1);
         let chamfer = chamfer_to_box(&to_mesh(&last), &scene.object, 4000, 1).mean_m();
-        assert!(
-            chamfer < 0.5 * prior_chamfer,
-            "chamfer {chamfer} vs prior {prior_chamfer}"
-        );
-        assert!(
-            chamfer < 0.004,
-            "chamfer {chamfer} m at 40³ with {} contacts",
-            contacts.len()
-        );
+        assert!(chamfer < 0.5 * prior_chamfer, "chamfer {chamfer} vs prior {prior_chamfer}");
+        assert!(chamfer < 0.004, "chamfer {chamfer} m at 40³ with {} contacts", contacts.len());
         let v = last.variance.iter().copied().fold(f32::INFINITY, f32::min);
         assert!(v < 1e-3, "variance near contacts {v}");
         assert_eq!(last.vertices_m.len(), last.normals.len());
@@ -634,21 +538,12 @@ mod tests {
         tokio::time::sleep(Duration::from_millis(300)).await;
         while meshes.try_recv().is_some() {}
         tokio::time::sleep(Duration::from_millis(300)).await;
-        assert!(
-            meshes.try_recv().is_none(),
-            "a mesh was published without a change"
-        );
+        assert!(meshes.try_recv().is_none(), "a mesh was published without a change");
 
         // A trial reset brings the prior back.
-        let commands = leader
-            .publisher(&keys::TRIAL_COMMAND, "experiment")
-            .await
-            .expect("pub");
+        let commands = leader.publisher(&keys::TRIAL_COMMAND, "experiment").await.expect("pub");
         commands
-            .put(&mut v1::TrialCommand {
-                kind: v1::TrialCommandKind::Reset as i32,
-                ..v1::TrialCommand::default()
-            })
+            .put(&mut v1::TrialCommand { kind: v1::TrialCommandKind::Reset as i32, ..v1::TrialCommand::default() })
             .await
             .expect("put");
         let reset = next_mesh(&meshes, "after the reset", |m| m.is_prior).await;
@@ -656,34 +551,20 @@ mod tests {
         assert_eq!(counters.resets.load(Relaxed), 1);
 
         shutdown.trigger();
-        tokio::time::timeout(WAIT, task)
-            .await
-            .expect("stops")
-            .expect("joins")
-            .expect("runs");
+        tokio::time::timeout(WAIT, task).await.expect("stops").expect("joins").expect("runs");
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn adopts_the_trial_prior() {
         let (leader, follower) = two_sites().await;
-        let meshes = leader
-            .subscriber(&keys::SHAPE_MESH, SubscribeOptions::default().queue(64))
-            .await
-            .expect("sub");
+        let meshes = leader.subscriber(&keys::SHAPE_MESH, SubscribeOptions::default().queue(64)).await.expect("sub");
         let shutdown = Shutdown::new();
         let service = GpEstimatorService::new(scene_config(24)).expect("config");
         let task = tokio::spawn(service.run(follower.clone(), shutdown.clone()));
         next_mesh(&meshes, "for the prior", |m| m.is_prior).await;
-        let states = follower
-            .publisher(&keys::TRIAL_STATE, "trial")
-            .await
-            .expect("pub");
+        let states = follower.publisher(&keys::TRIAL_STATE, "trial").await.expect("pub");
         let state = v1::TrialState {
-            prior_center_m: Some(v1::Vector3 {
-                x: 0.02,
-                y: -0.01,
-                z: 0.0,
-            }),
+            prior_center_m: Some(v1::Vector3 { x: 0.02, y: -0.01, z: 0.0 }),
             prior_radius_m: 0.09,
             ..v1::TrialState::default()
         };
@@ -701,56 +582,31 @@ mod tests {
         let c = adopted.prior_center_m.expect("centre");
         assert!((c.x - 0.02).abs() < 1e-12 && (c.y + 0.01).abs() < 1e-12);
         for v in adopted.vertices_m.chunks(3) {
-            let r = ((f64::from(v[0]) - 0.02).powi(2)
-                + (f64::from(v[1]) + 0.01).powi(2)
-                + f64::from(v[2]).powi(2))
-            .sqrt();
+            let r =
+                ((f64::from(v[0]) - 0.02).powi(2) + (f64::from(v[1]) + 0.01).powi(2) + f64::from(v[2]).powi(2)).sqrt();
             assert!((r - 0.09).abs() < 0.01, "vertex at radius {r}");
         }
         shutdown.trigger();
-        tokio::time::timeout(WAIT, task)
-            .await
-            .expect("stops")
-            .expect("joins")
-            .expect("runs");
+        tokio::time::timeout(WAIT, task).await.expect("stops").expect("joins").expect("runs");
     }
 
     #[test]
     fn configuration_parses_and_bad_values_are_refused() {
-        let cfg: GpEstimatorConfig = toml::from_str(
-            "grid = 48\nnoise_var = 1e-3\nkernel_radius_m = 0.3\ncap_policy = \"reject_new\"\n",
-        )
-        .expect("parses");
+        let cfg: GpEstimatorConfig =
+            toml::from_str("grid = 48\nnoise_var = 1e-3\nkernel_radius_m = 0.3\ncap_policy = \"reject_new\"\n")
+                .expect("parses");
         assert_eq!(cfg.grid, 48);
         assert_eq!(cfg.kernel_radius_m, Some(0.3));
         assert_eq!(cfg.cap_policy, CapPolicy::RejectNew);
         assert!(GpEstimatorService::new(cfg).is_ok());
         assert!(toml::from_str::<GpEstimatorConfig>("gird = 3\n").is_err());
         for bad in [
-            GpEstimatorConfig {
-                grid: 1,
-                ..GpEstimatorConfig::default()
-            },
-            GpEstimatorConfig {
-                kernel_radius_m: Some(0.0),
-                ..GpEstimatorConfig::default()
-            },
-            GpEstimatorConfig {
-                noise_var: -1.0,
-                ..GpEstimatorConfig::default()
-            },
-            GpEstimatorConfig {
-                prior_radius_m: 0.0,
-                ..GpEstimatorConfig::default()
-            },
-            GpEstimatorConfig {
-                bounds_max_m: [0.30, 0.04, 0.20],
-                ..GpEstimatorConfig::default()
-            },
-            GpEstimatorConfig {
-                max_rate_hz: 0.0,
-                ..GpEstimatorConfig::default()
-            },
+            GpEstimatorConfig { grid: 1, ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { kernel_radius_m: Some(0.0), ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { noise_var: -1.0, ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { prior_radius_m: 0.0, ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { bounds_max_m: [0.30, 0.04, 0.20], ..GpEstimatorConfig::default() },
+            GpEstimatorConfig { max_rate_hz: 0.0, ..GpEstimatorConfig::default() },
         ] {
             assert!(GpEstimatorService::new(bad).is_err());
         }

@@ -52,7 +52,9 @@ pub struct CalibrationTable {
 }
 
 fn check_name(operator: &str) -> Result<(), CalibrationError> {
-    let ok = !operator.is_empty() && operator.len() <= 64 && operator.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    let ok = !operator.is_empty()
+        && operator.len() <= 64
+        && operator.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
     if ok { Ok(()) } else { Err(CalibrationError::OperatorName(operator.chars().take(64).collect())) }
 }
 
@@ -65,13 +67,23 @@ impl CalibrationTable {
     pub fn default_for(operator: &str) -> Self {
         let finger = |abd: usize, pitch: usize, tip: usize| {
             let g = 1.3 / 1.5;
-            [JointMap::follow(abd, 1.0, 0.0), JointMap::follow(pitch, g, 0.0), JointMap::follow(tip, g, 0.0), JointMap::follow(tip, g, 0.0)]
+            [
+                JointMap::follow(abd, 1.0, 0.0),
+                JointMap::follow(pitch, g, 0.0),
+                JointMap::follow(tip, g, 0.0),
+                JointMap::follow(tip, g, 0.0),
+            ]
         };
         let mut joints = Vec::with_capacity(HAND_DOF);
         joints.extend(finger(3, 4, 5)); // index ← glove index
         joints.extend(finger(6, 7, 8)); // middle ← glove middle
         joints.extend(finger(6, 7, 8)); // ring ← glove middle
-        joints.extend([JointMap::follow(0, 1.0, 1.0), JointMap::follow(1, 0.5, 0.2), JointMap::follow(2, 1.0 / 1.4, 0.0), JointMap::follow(2, 1.0 / 1.4, 0.0)]);
+        joints.extend([
+            JointMap::follow(0, 1.0, 1.0),
+            JointMap::follow(1, 0.5, 0.2),
+            JointMap::follow(2, 1.0 / 1.4, 0.0),
+            JointMap::follow(2, 1.0 / 1.4, 0.0),
+        ]);
         Self { operator: operator.to_owned(), joints }
     }
 
@@ -116,7 +128,8 @@ impl CalibrationTable {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(e) => return Err(CalibrationError::File { path, reason: e.to_string() }),
         };
-        let table: Self = toml::from_str(&text).map_err(|e| CalibrationError::File { path: path.clone(), reason: e.to_string() })?;
+        let table: Self =
+            toml::from_str(&text).map_err(|e| CalibrationError::File { path: path.clone(), reason: e.to_string() })?;
         if table.operator != operator {
             return Err(CalibrationError::File { path, reason: format!("the file is {}'s table", table.operator) });
         }

@@ -26,7 +26,9 @@ use std::{
 
 use serde::{Deserialize, Serialize};
 use teleop_allegro::{AllegroDriver, DriverConfig, DriverHandle, DriverStatus, HandReading, JointCommand};
-use teleop_bus::{Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, service::ServiceError};
+use teleop_bus::{
+    Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, service::ServiceError,
+};
 use teleop_msgs::v1;
 use tracing::{info, warn};
 
@@ -79,16 +81,31 @@ impl Default for HandControlConfig {
 impl HandControlConfig {
     pub fn validate(&self) -> Result<(), String> {
         self.driver.validate()?;
-        for (what, v) in [("hold_after_ms", self.hold_after_ms), ("relax_after_ms", self.relax_after_ms), ("relax_time_s", self.relax_time_s), ("max_target_speed_rad_s", self.max_target_speed_rad_s)] {
+        for (what, v) in [
+            ("hold_after_ms", self.hold_after_ms),
+            ("relax_after_ms", self.relax_after_ms),
+            ("relax_time_s", self.relax_time_s),
+            ("max_target_speed_rad_s", self.max_target_speed_rad_s),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("{what} = {v} must be positive"));
             }
         }
         if self.relax_after_ms <= self.hold_after_ms {
-            return Err(format!("relax_after_ms ({}) must exceed hold_after_ms ({})", self.relax_after_ms, self.hold_after_ms));
+            return Err(format!(
+                "relax_after_ms ({}) must exceed hold_after_ms ({})",
+                self.relax_after_ms, self.hold_after_ms
+            ));
         }
-        if !(self.safe_torque_nm.is_finite() && self.torque_limit_nm.is_finite() && 0.0 <= self.safe_torque_nm && self.safe_torque_nm <= self.torque_limit_nm) {
-            return Err(format!("need 0 ≤ safe_torque_nm ({}) ≤ torque_limit_nm ({})", self.safe_torque_nm, self.torque_limit_nm));
+        if !(self.safe_torque_nm.is_finite()
+            && self.torque_limit_nm.is_finite()
+            && 0.0 <= self.safe_torque_nm
+            && self.safe_torque_nm <= self.torque_limit_nm)
+        {
+            return Err(format!(
+                "need 0 ≤ safe_torque_nm ({}) ≤ torque_limit_nm ({})",
+                self.safe_torque_nm, self.torque_limit_nm
+            ));
         }
         if self.state_every_cycles == 0 {
             return Err("state_every_cycles must be at least 1".into());
@@ -145,7 +162,16 @@ pub struct HandController {
 impl HandController {
     #[must_use]
     pub fn new(cfg: HandControlConfig, table: CalibrationTable, now: Instant) -> Self {
-        Self { cfg, table, wanted: None, started: now, applied: None, mode: v1::HandMode::Idle, relax_from: None, last_tick: None }
+        Self {
+            cfg,
+            table,
+            wanted: None,
+            started: now,
+            applied: None,
+            mode: v1::HandMode::Idle,
+            relax_from: None,
+            last_tick: None,
+        }
     }
 
     #[must_use]
@@ -191,7 +217,10 @@ impl HandController {
             self.mode = v1::HandMode::Disconnected;
             self.applied = None;
             self.relax_from = None;
-            return Decision { command: JointCommand { targets_rad: [0.0; HAND_DOF], torque_limit_nm: 0.0, enabled: false }, mode: self.mode };
+            return Decision {
+                command: JointCommand { targets_rad: [0.0; HAND_DOF], torque_limit_nm: 0.0, enabled: false },
+                mode: self.mode,
+            };
         };
         let since_cmd = now.saturating_duration_since(self.wanted.map_or(self.started, |w| w.2)).as_secs_f64() * 1e3;
         let fresh = since_cmd <= self.cfg.hold_after_ms;
@@ -288,7 +317,15 @@ fn state_message(r: &HandReading, d: &Decision) -> v1::HandState {
     }
 }
 
-fn control_loop(cfg: &HandControlConfig, mut ctl: HandController, driver: &DriverHandle, inbox: &Mutex<Inbox>, publisher: &Publisher<v1::HandState>, counters: &HandCounters, stop: &AtomicBool) {
+fn control_loop(
+    cfg: &HandControlConfig,
+    mut ctl: HandController,
+    driver: &DriverHandle,
+    inbox: &Mutex<Inbox>,
+    publisher: &Publisher<v1::HandState>,
+    counters: &HandCounters,
+    stop: &AtomicBool,
+) {
     let mut last_cycle = 0u64;
     let mut since_publish = 0u32;
     while !stop.load(Relaxed) {
@@ -347,9 +384,12 @@ impl Service for HandService {
         };
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
-            let (cfg, handle, inbox, counters, stop) = (self.cfg.clone(), handle.clone(), Arc::clone(&inbox), Arc::clone(&counters), Arc::clone(&stop));
+            let (cfg, handle, inbox, counters, stop) =
+                (self.cfg.clone(), handle.clone(), Arc::clone(&inbox), Arc::clone(&counters), Arc::clone(&stop));
             let ctl = HandController::new(cfg.clone(), table, Instant::now());
-            std::thread::Builder::new().name("hand-control".into()).spawn(move || control_loop(&cfg, ctl, &handle, &inbox, &publisher, &counters, &stop))?
+            std::thread::Builder::new()
+                .name("hand-control".into())
+                .spawn(move || control_loop(&cfg, ctl, &handle, &inbox, &publisher, &counters, &stop))?
         };
         let mut tick = tokio::time::interval(Duration::from_secs(1));
         loop {
@@ -425,7 +465,10 @@ mod tests {
         }
         assert_eq!(d.mode, v1::HandMode::Running);
         let want = CalibrationTable::default_for("t").map(&[1.0; 9]);
-        assert!(d.command.targets_rad.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-9), "slewed to the mapped targets");
+        assert!(
+            d.command.targets_rad.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-9),
+            "slewed to the mapped targets"
+        );
         // The stream stops: hold the last targets at full torque, then relax.
         let frozen = d.command.targets_rad;
         let d = c.tick(t + 150 * MS, Some(&q));
@@ -433,7 +476,11 @@ mod tests {
         let d = c.tick(t + 2100 * MS, Some(&q));
         assert_eq!(d.mode, v1::HandMode::Relaxed);
         let d = c.tick(t + 2700 * MS, Some(&q));
-        assert!(d.command.torque_limit_nm < 0.6 && d.command.torque_limit_nm > 0.05, "ramping: {}", d.command.torque_limit_nm);
+        assert!(
+            d.command.torque_limit_nm < 0.6 && d.command.torque_limit_nm > 0.05,
+            "ramping: {}",
+            d.command.torque_limit_nm
+        );
         let d = c.tick(t + 3200 * MS, Some(&q));
         assert!((d.command.torque_limit_nm - 0.05).abs() < 1e-12 && d.command.targets_rad == frozen);
         // A fresh command resumes from the measured posture, slewing.
@@ -449,19 +496,38 @@ mod tests {
     fn hold_and_disable_freeze_and_bad_commands_are_refused() {
         let (mut c, t0) = ctl();
         let q = [0.2; HAND_DOF];
-        c.on_command(&v1::HandCommand { joint_targets_rad: vec![0.5; 16], enable: true, ..v1::HandCommand::default() }, t0).expect("valid");
+        c.on_command(
+            &v1::HandCommand { joint_targets_rad: vec![0.5; 16], enable: true, ..v1::HandCommand::default() },
+            t0,
+        )
+        .expect("valid");
         c.tick(t0, Some(&q));
         let d = c.tick(t0 + 50 * MS, Some(&q));
         assert_eq!(d.mode, v1::HandMode::Running);
         assert!(d.command.targets_rad.iter().all(|t| (t - 0.5).abs() < 1e-9), "slewed 0.3 rad in 50 ms");
         let before = d.command.targets_rad;
-        c.on_command(&v1::HandCommand { joint_targets_rad: vec![1.5; 16], enable: true, hold: true, ..v1::HandCommand::default() }, t0 + 60 * MS).expect("valid");
+        c.on_command(
+            &v1::HandCommand {
+                joint_targets_rad: vec![1.5; 16],
+                enable: true,
+                hold: true,
+                ..v1::HandCommand::default()
+            },
+            t0 + 60 * MS,
+        )
+        .expect("valid");
         let d = c.tick(t0 + 70 * MS, Some(&q));
         assert_eq!((d.mode, d.command.targets_rad), (v1::HandMode::Holding, before));
         c.on_command(&glove(1.0, false), t0 + 80 * MS).expect("valid");
         assert_eq!(c.tick(t0 + 90 * MS, Some(&q)).mode, v1::HandMode::Holding, "not enabled: hold");
-        assert_eq!(c.on_command(&v1::HandCommand { glove_angles_rad: vec![0.0; 3], ..Default::default() }, t0), Err(CommandError::GloveLength(3)));
-        assert_eq!(c.on_command(&v1::HandCommand { joint_targets_rad: vec![0.0; 15], ..Default::default() }, t0), Err(CommandError::TargetLength(15)));
+        assert_eq!(
+            c.on_command(&v1::HandCommand { glove_angles_rad: vec![0.0; 3], ..Default::default() }, t0),
+            Err(CommandError::GloveLength(3))
+        );
+        assert_eq!(
+            c.on_command(&v1::HandCommand { joint_targets_rad: vec![0.0; 15], ..Default::default() }, t0),
+            Err(CommandError::TargetLength(15))
+        );
         assert_eq!(c.on_command(&glove(f64::NAN, true), t0), Err(CommandError::NotFinite));
         let d = c.tick(t0 + 95 * MS, None);
         assert_eq!((d.mode, d.command.enabled), (v1::HandMode::Disconnected, false));

@@ -30,18 +30,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = dir.ok_or("usage: generate_urdf <dir> [--taxels mlx90393_2x2|uskin_4x4]")?;
     if layout == TaxelLayout::mlx90393_2x2() {
         std::fs::write(dir.join("ur5.urdf"), urdf_gen::ur5_urdf())?;
-        std::fs::write(
-            dir.join("allegro_right.urdf"),
-            urdf_gen::allegro_right_urdf(),
-        )?;
-        std::fs::write(
-            dir.join("ur5_allegro.urdf"),
-            urdf_gen::ur5_allegro_urdf(&layout),
-        )?;
-        println!(
-            "wrote ur5.urdf, allegro_right.urdf, ur5_allegro.urdf in {}",
-            dir.display()
-        );
+        std::fs::write(dir.join("allegro_right.urdf"), urdf_gen::allegro_right_urdf())?;
+        std::fs::write(dir.join("ur5_allegro.urdf"), urdf_gen::ur5_allegro_urdf(&layout))?;
+        println!("wrote ur5.urdf, allegro_right.urdf, ur5_allegro.urdf in {}", dir.display());
     } else {
         let file = dir.join(format!("ur5_allegro_{}.urdf", layout.name()));
         std::fs::write(&file, urdf_gen::ur5_allegro_urdf(&layout))?;

@@ -67,10 +67,7 @@ impl TablePlane {
     /// A horizontal table top at height `height_m` in the root frame (z up).
     #[must_use]
     pub fn horizontal(height_m: f64) -> Self {
-        Self {
-            normal: Vector3::z_axis(),
-            offset_m: height_m,
-        }
+        Self { normal: Vector3::z_axis(), offset_m: height_m }
     }
 
     /// Height of `p` above the plane (m).
@@ -95,12 +92,7 @@ pub struct PairOptions {
 
 impl Default for PairOptions {
     fn default() -> Self {
-        Self {
-            samples: 2000,
-            seed: 0x5eed_c011_1510,
-            always_fraction: 0.95,
-            never_distance_m: 0.005,
-        }
+        Self { samples: 2000, seed: 0x5eed_c011_1510, always_fraction: 0.95, never_distance_m: 0.005 }
     }
 }
 
@@ -125,15 +117,8 @@ impl CollisionModel {
     #[must_use]
     pub fn with_options(model: &Model, options: PairOptions) -> Self {
         let capsules = capsules_of(model);
-        let moving = (0..capsules.len())
-            .filter(|&c| !model.dof_path(capsules[c].link).is_empty())
-            .collect();
-        let mut this = Self {
-            capsules,
-            pairs: Vec::new(),
-            moving,
-            dof: model.dof(),
-        };
+        let moving = (0..capsules.len()).filter(|&c| !model.dof_path(capsules[c].link).is_empty()).collect();
+        let mut this = Self { capsules, pairs: Vec::new(), moving, dof: model.dof() };
         this.pairs = this.choose_pairs(model, &options);
         this
     }
@@ -152,11 +137,8 @@ impl CollisionModel {
     /// The links of the checked pairs (each link pair once).
     #[must_use]
     pub fn link_pairs(&self) -> Vec<(LinkId, LinkId)> {
-        let mut v: Vec<(LinkId, LinkId)> = self
-            .pairs
-            .iter()
-            .map(|&(a, b)| (self.capsules[a].link, self.capsules[b].link))
-            .collect();
+        let mut v: Vec<(LinkId, LinkId)> =
+            self.pairs.iter().map(|&(a, b)| (self.capsules[a].link, self.capsules[b].link)).collect();
         v.dedup();
         v
     }
@@ -187,69 +169,29 @@ impl CollisionModel {
         let (pa, pb) = closest_points_segments(&a0, &a1, &b0, &b1);
         let d = pa - pb;
         let norm = d.norm();
-        let normal = if norm > 1e-12 {
-            d / norm
-        } else {
-            fallback_normal(&(a1 - a0), &(b1 - b0))
-        };
-        PairDistance {
-            pair,
-            distance_m: norm - ca.radius_m - cb.radius_m,
-            point_a: pa,
-            point_b: pb,
-            normal,
-        }
+        let normal = if norm > 1e-12 { d / norm } else { fallback_normal(&(a1 - a0), &(b1 - b0)) };
+        PairDistance { pair, distance_m: norm - ca.radius_m - cb.radius_m, point_a: pa, point_b: pb, normal }
     }
 
     /// Gradient of `d.distance_m` with respect to the joint vector, into `grad` (length
     /// dof). Exact wherever the closest points are unique.
-    pub fn distance_gradient(
-        &self,
-        model: &Model,
-        poses: &Poses,
-        d: &PairDistance,
-        grad: &mut [f64],
-    ) {
+    pub fn distance_gradient(&self, model: &Model, poses: &Poses, d: &PairDistance, grad: &mut [f64]) {
         grad.fill(0.0);
         let (a, b) = self.pairs[d.pair];
-        accumulate_point_gradient(
-            model,
-            poses,
-            self.capsules[a].link,
-            &d.point_a,
-            &d.normal,
-            1.0,
-            grad,
-        );
-        accumulate_point_gradient(
-            model,
-            poses,
-            self.capsules[b].link,
-            &d.point_b,
-            &d.normal,
-            -1.0,
-            grad,
-        );
+        accumulate_point_gradient(model, poses, self.capsules[a].link, &d.point_a, &d.normal, 1.0, grad);
+        accumulate_point_gradient(model, poses, self.capsules[b].link, &d.point_b, &d.normal, -1.0, grad);
     }
 
     /// The smallest height of any moving capsule's surface above `plane` (m; negative:
     /// below it), with the capsule index and the lowest point of its segment.
     #[must_use]
-    pub fn table_clearance(
-        &self,
-        poses: &Poses,
-        plane: &TablePlane,
-    ) -> Option<(f64, usize, Point3<f64>)> {
+    pub fn table_clearance(&self, poses: &Poses, plane: &TablePlane) -> Option<(f64, usize, Point3<f64>)> {
         self.moving
             .iter()
             .map(|&c| {
                 let cap = &self.capsules[c];
                 let (p0, p1) = cap.world_segment(poses.get(cap.link));
-                let low = if plane.height(&p0) <= plane.height(&p1) {
-                    p0
-                } else {
-                    p1
-                };
+                let low = if plane.height(&p0) <= plane.height(&p1) { p0 } else { p1 };
                 (plane.height(&low) - cap.radius_m, c, low)
             })
             .min_by(|x, y| x.0.total_cmp(&y.0))
@@ -266,23 +208,14 @@ impl CollisionModel {
         grad: &mut [f64],
     ) {
         grad.fill(0.0);
-        accumulate_point_gradient(
-            model,
-            poses,
-            self.capsules[capsule].link,
-            low,
-            &plane.normal,
-            1.0,
-            grad,
-        );
+        accumulate_point_gradient(model, poses, self.capsules[capsule].link, low, &plane.normal, 1.0, grad);
     }
 
     fn choose_pairs(&self, model: &Model, options: &PairOptions) -> Vec<(usize, usize)> {
         // Candidate link pairs: both have capsules, more than one movable joint apart.
         let mut links: Vec<LinkId> = self.capsules.iter().map(|c| c.link).collect();
         links.dedup();
-        let caps_of =
-            |l: LinkId| (0..self.capsules.len()).filter(move |&c| self.capsules[c].link == l);
+        let caps_of = |l: LinkId| (0..self.capsules.len()).filter(move |&c| self.capsules[c].link == l);
         let mut candidates = Vec::new();
         for (i, &la) in links.iter().enumerate() {
             for &lb in &links[i + 1..] {
@@ -294,20 +227,13 @@ impl CollisionModel {
         if options.samples == 0 {
             return candidates
                 .iter()
-                .flat_map(|&(la, lb)| {
-                    caps_of(la).flat_map(move |a| caps_of(lb).map(move |b| (a, b)))
-                })
+                .flat_map(|&(la, lb)| caps_of(la).flat_map(move |a| caps_of(lb).map(move |b| (a, b))))
                 .collect();
         }
         let mut rng = SplitMix64::new(options.seed);
         let limits: Vec<(f64, f64)> = model
             .limits()
-            .map(|(lo, hi)| {
-                (
-                    lo.max(-std::f64::consts::PI * 2.0),
-                    hi.min(std::f64::consts::PI * 2.0),
-                )
-            })
+            .map(|(lo, hi)| (lo.max(-std::f64::consts::PI * 2.0), hi.min(std::f64::consts::PI * 2.0)))
             .collect();
         let mut poses = model.new_poses();
         let mut q = vec![0.0; model.dof()];
@@ -336,9 +262,7 @@ impl CollisionModel {
             .iter()
             .enumerate()
             .filter(|&(k, _)| overlaps[k] < always && closest[k] <= options.never_distance_m)
-            .flat_map(|(_, &(la, lb))| {
-                caps_of(la).flat_map(move |a| caps_of(lb).map(move |b| (a, b)))
-            })
+            .flat_map(|(_, &(la, lb))| caps_of(la).flat_map(move |a| caps_of(lb).map(move |b| (a, b))))
             .collect()
     }
 
@@ -366,11 +290,7 @@ fn accumulate_point_gradient(
 ) {
     for &dof in model.dof_path(link) {
         let (axis, origin, revolute) = model.world_axis(poses, dof);
-        let v = if revolute {
-            axis.cross(&(p.coords - origin))
-        } else {
-            axis
-        };
+        let v = if revolute { axis.cross(&(p.coords - origin)) } else { axis };
         grad[dof] += sign * direction.dot(&v);
     }
 }
@@ -382,17 +302,9 @@ pub(crate) fn fallback_normal(da: &Vector3<f64>, db: &Vector3<f64>) -> Vector3<f
     if c.norm() > 1e-12 {
         return c.normalize();
     }
-    let t = if da.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
+    let t = if da.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     let c = da.cross(&t);
-    if c.norm() > 1e-12 {
-        c.normalize()
-    } else {
-        Vector3::z()
-    }
+    if c.norm() > 1e-12 { c.normalize() } else { Vector3::z() }
 }
 
 /// Closest points of segments `p0`–`p1` and `q0`–`q1`. Minimises |P(s) − Q(t)|² over the
@@ -425,11 +337,7 @@ pub fn closest_points_segments(
             let b = d1.dot(&d2);
             let denom = a * e - b * b;
             // Parallel segments (denom ≈ 0): any s works; start from the first end.
-            let mut s = if denom > EPS * a * e {
-                ((b * f - c * e) / denom).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
+            let mut s = if denom > EPS * a * e { ((b * f - c * e) / denom).clamp(0.0, 1.0) } else { 0.0 };
             let mut t = (b * s + f) / e;
             if t < 0.0 {
                 t = 0.0;
@@ -458,12 +366,8 @@ fn capsules_of(model: &Model) -> Vec<Capsule> {
                 radius_m,
             };
             match &shape.geometry {
-                Geometry::Capsule { radius_m, length_m } => {
-                    out.push(along_z(length_m / 2.0, *radius_m))
-                }
-                Geometry::Cylinder { radius_m, length_m } => {
-                    out.push(along_z(length_m / 2.0, *radius_m))
-                }
+                Geometry::Capsule { radius_m, length_m } => out.push(along_z(length_m / 2.0, *radius_m)),
+                Geometry::Cylinder { radius_m, length_m } => out.push(along_z(length_m / 2.0, *radius_m)),
                 Geometry::Sphere { radius_m } => out.push(along_z(0.0, *radius_m)),
                 Geometry::Box { half_extents_m } => box_capsules(id, o, half_extents_m, &mut out),
                 Geometry::Mesh { .. } => {}
@@ -475,12 +379,7 @@ fn capsules_of(model: &Model) -> Vec<Capsule> {
 
 /// Capsules enclosing a box: slabs cut across the middle dimension, each enclosed by a
 /// capsule along the longest one whose radius is the slab's half section diagonal.
-fn box_capsules(
-    link: LinkId,
-    origin: &Isometry3<f64>,
-    half: &Vector3<f64>,
-    out: &mut Vec<Capsule>,
-) {
+fn box_capsules(link: LinkId, origin: &Isometry3<f64>, half: &Vector3<f64>, out: &mut Vec<Capsule>) {
     let mut axes = [0usize, 1, 2];
     axes.sort_by(|&i, &j| half[j].total_cmp(&half[i]));
     let [long, mid, short] = axes;
@@ -516,11 +415,7 @@ mod tests {
         let e = d2.dot(&d2);
         let g = |s: f64| {
             let a = p0 + (p1 - p0) * s;
-            let t = if e > 0.0 {
-                ((a - q0).dot(&d2) / e).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
+            let t = if e > 0.0 { ((a - q0).dot(&d2) / e).clamp(0.0, 1.0) } else { 0.0 };
             (a - (q0 + d2 * t)).norm()
         };
         let (mut lo, mut hi) = (0.0f64, 1.0f64);
@@ -551,28 +446,17 @@ mod tests {
             let (a, b) = closest_points_segments(&p0, &p1, &q0, &q1);
             let d = (a - b).norm();
             let reference = reference(&p0, &p1, &q0, &q1);
-            assert!(
-                (d - reference).abs() < 1e-9,
-                "case {i}: {d} vs reference {reference}"
-            );
+            assert!((d - reference).abs() < 1e-9, "case {i}: {d} vs reference {reference}");
         }
     }
 
     #[test]
     fn crossing_segments_touch() {
-        let (a, b) = closest_points_segments(
-            &p(-1.0, 0.0, 0.0),
-            &p(1.0, 0.0, 0.0),
-            &p(0.0, -1.0, 0.0),
-            &p(0.0, 1.0, 0.0),
-        );
+        let (a, b) =
+            closest_points_segments(&p(-1.0, 0.0, 0.0), &p(1.0, 0.0, 0.0), &p(0.0, -1.0, 0.0), &p(0.0, 1.0, 0.0));
         assert!((a - b).norm() < 1e-15);
-        let (a, b) = closest_points_segments(
-            &p(-1.0, 0.0, 0.0),
-            &p(1.0, 0.0, 0.0),
-            &p(0.5, -1.0, 0.3),
-            &p(0.5, 1.0, 0.3),
-        );
+        let (a, b) =
+            closest_points_segments(&p(-1.0, 0.0, 0.0), &p(1.0, 0.0, 0.0), &p(0.5, -1.0, 0.3), &p(0.5, 1.0, 0.3));
         assert!(((a - b).norm() - 0.3).abs() < 1e-15);
         assert!((a - p(0.5, 0.0, 0.0)).norm() < 1e-15);
     }
@@ -588,11 +472,7 @@ mod tests {
         for _ in 0..20_000 {
             // Points on the box surface (the interior then is enclosed too: capsules are convex
             // unions covering every slab).
-            let mut local = Vector3::new(
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-            );
+            let mut local = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
             let axis = (rng.next_u64() % 3) as usize;
             local[axis] = local[axis].signum();
             let point = origin * Point3::from(local.component_mul(&half));

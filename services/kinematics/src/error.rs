@@ -20,81 +20,31 @@ pub enum ModelError {
     #[error("{file}: joint '{name}' is defined more than once")]
     DuplicateJoint { file: String, name: String },
     #[error("{file}: joint '{joint}': its {role} link '{link}' is not defined")]
-    MissingLink {
-        file: String,
-        joint: String,
-        role: &'static str,
-        link: String,
-    },
+    MissingLink { file: String, joint: String, role: &'static str, link: String },
     #[error("{file}: joint '{joint}': mimics joint '{target}', which is not defined")]
-    MissingJoint {
-        file: String,
-        joint: String,
-        target: String,
-    },
+    MissingJoint { file: String, joint: String, target: String },
     #[error("{file}: kinematic loop: {detail} (a URDF must be a tree)")]
-    Loop {
-        file: String,
-        detail: String,
-        joints: Vec<String>,
-    },
+    Loop { file: String, detail: String, joints: Vec<String> },
     #[error(
         "{file}: link '{link}' is not connected to the tree rooted at '{root}': no joint links it (a missing joint)"
     )]
-    Disconnected {
-        file: String,
-        link: String,
-        root: String,
-    },
+    Disconnected { file: String, link: String, root: String },
     #[error("{file}: {element}: value {value} is not finite")]
-    NonFinite {
-        file: String,
-        element: String,
-        value: f64,
-    },
+    NonFinite { file: String, element: String, value: f64 },
     #[error("{file}: joint '{joint}': lower limit {lower} is above upper limit {upper}")]
-    ReversedLimits {
-        file: String,
-        joint: String,
-        lower: f64,
-        upper: f64,
-    },
-    #[error(
-        "{file}: joint '{joint}': lower and upper limits are both {value} (is <limit> missing?)"
-    )]
-    EmptyLimits {
-        file: String,
-        joint: String,
-        value: f64,
-    },
+    ReversedLimits { file: String, joint: String, lower: f64, upper: f64 },
+    #[error("{file}: joint '{joint}': lower and upper limits are both {value} (is <limit> missing?)")]
+    EmptyLimits { file: String, joint: String, value: f64 },
     #[error("{file}: joint '{joint}': {what} is negative ({value})")]
-    NegativeLimit {
-        file: String,
-        joint: String,
-        what: &'static str,
-        value: f64,
-    },
+    NegativeLimit { file: String, joint: String, what: &'static str, value: f64 },
     #[error("{file}: joint '{joint}': axis has zero length")]
     ZeroAxis { file: String, joint: String },
     #[error("{file}: joint '{joint}': {what} is not supported")]
-    Unsupported {
-        file: String,
-        joint: String,
-        what: String,
-    },
+    Unsupported { file: String, joint: String, what: String },
     #[error("{file}: link '{link}': {element}: {problem}")]
-    InvalidGeometry {
-        file: String,
-        link: String,
-        element: &'static str,
-        problem: String,
-    },
+    InvalidGeometry { file: String, link: String, element: &'static str, problem: String },
     #[error("{file}: link '{link}': inertial: {problem}")]
-    InvalidInertial {
-        file: String,
-        link: String,
-        problem: String,
-    },
+    InvalidInertial { file: String, link: String, problem: String },
 }
 
 /// Why a model could not be evaluated for the given input.
@@ -104,11 +54,7 @@ pub enum KinematicsError {
     #[error("expected {expected} joint values, got {got}")]
     WrongJointCount { expected: usize, got: usize },
     #[error("joint {index} ('{name}') value {value} is not finite")]
-    NonFiniteJoint {
-        index: usize,
-        name: String,
-        value: f64,
-    },
+    NonFiniteJoint { index: usize, name: String, value: f64 },
     #[error("no link or frame named '{0}'")]
     UnknownFrame(String),
     #[error("no joint named '{0}'")]

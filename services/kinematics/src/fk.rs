@@ -50,9 +50,7 @@ impl Model {
     /// A pose buffer for this model (all identities).
     #[must_use]
     pub fn new_poses(&self) -> Poses {
-        Poses {
-            world: vec![Isometry3::identity(); self.links().len()],
-        }
+        Poses { world: vec![Isometry3::identity(); self.links().len()] }
     }
 
     /// A Jacobian buffer (6 × dof) for [`Model::jacobian`].
@@ -66,10 +64,7 @@ impl Model {
     pub fn forward_kinematics(&self, q: &[f64], poses: &mut Poses) -> Result<(), KinematicsError> {
         self.check_configuration(q)?;
         if poses.world.len() != self.links().len() {
-            return Err(KinematicsError::WrongBufferSize {
-                expected: self.links().len(),
-                got: poses.world.len(),
-            });
+            return Err(KinematicsError::WrongBufferSize { expected: self.links().len(), got: poses.world.len() });
         }
         self.forward_unchecked(q, &mut poses.world);
         Ok(())
@@ -95,17 +90,9 @@ impl Model {
     /// velocities to the linear velocity of the frame origin, rows 3–5 to its angular
     /// velocity. Columns of joints that do not move `frame` are zero. `poses` must come
     /// from [`Model::forward_kinematics`] at the configuration of interest.
-    pub fn jacobian(
-        &self,
-        poses: &Poses,
-        frame: LinkId,
-        out: &mut Matrix6xX<f64>,
-    ) -> Result<(), KinematicsError> {
+    pub fn jacobian(&self, poses: &Poses, frame: LinkId, out: &mut Matrix6xX<f64>) -> Result<(), KinematicsError> {
         if out.ncols() != self.dof() {
-            return Err(KinematicsError::WrongBufferSize {
-                expected: self.dof(),
-                got: out.ncols(),
-            });
+            return Err(KinematicsError::WrongBufferSize { expected: self.dof(), got: out.ncols() });
         }
         out.fill(0.0);
         let p = poses.get(frame).translation.vector;
@@ -132,19 +119,12 @@ impl Model {
         out: &mut Matrix3xX<f64>,
     ) -> Result<(), KinematicsError> {
         if out.ncols() != self.dof() {
-            return Err(KinematicsError::WrongBufferSize {
-                expected: self.dof(),
-                got: out.ncols(),
-            });
+            return Err(KinematicsError::WrongBufferSize { expected: self.dof(), got: out.ncols() });
         }
         out.fill(0.0);
         for &dof in self.dof_path(link) {
             let (axis, origin, revolute) = self.world_axis(poses, dof);
-            let v = if revolute {
-                axis.cross(&(point.coords - origin))
-            } else {
-                axis
-            };
+            let v = if revolute { axis.cross(&(point.coords - origin)) } else { axis };
             out.fixed_view_mut::<3, 1>(0, dof).copy_from(&v);
         }
         Ok(())
@@ -152,18 +132,10 @@ impl Model {
 
     /// World axis and origin of movable joint `dof`, and whether it rotates.
     #[inline]
-    pub(crate) fn world_axis(
-        &self,
-        poses: &Poses,
-        dof: usize,
-    ) -> (Vector3<f64>, Vector3<f64>, bool) {
+    pub(crate) fn world_axis(&self, poses: &Poses, dof: usize) -> (Vector3<f64>, Vector3<f64>, bool) {
         let joint = self.dof_joint(dof);
         let child = poses.get(joint.child);
         let axis = child.rotation * joint.axis.into_inner();
-        (
-            axis,
-            child.translation.vector,
-            joint.kind != JointKind::Prismatic,
-        )
+        (axis, child.translation.vector, joint.kind != JointKind::Prismatic)
     }
 }

@@ -63,9 +63,7 @@ pub use collision::{Capsule, CollisionModel, PairDistance, TablePlane};
 pub use error::{KinematicsError, ModelError};
 pub use fk::Poses;
 pub use ik::{ArmIk, IkConfig, IkError, IkSolution};
-pub use model::{
-    Geometry, Inertial, Joint, JointId, JointKind, JointLimits, Link, LinkId, Model, Shape,
-};
+pub use model::{Geometry, Inertial, Joint, JointId, JointKind, JointLimits, Link, LinkId, Model, Shape};
 
 /// The assembly's URDF text, as committed in `urdf/ur5_allegro.urdf`.
 pub const UR5_ALLEGRO_URDF: &str = include_str!("../../../urdf/ur5_allegro.urdf");

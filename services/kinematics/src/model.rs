@@ -157,19 +157,14 @@ impl Model {
     pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<Self, ModelError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
-            file: file.clone(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io { file: file.clone(), source })?;
         Self::from_urdf_str(&text, &file)
     }
 
     /// Loads and validates URDF text; `source` names it in errors (e.g. the file name).
     pub fn from_urdf_str(text: &str, source: &str) -> Result<Self, ModelError> {
-        let robot = urdf_rs::read_from_string(text).map_err(|e| ModelError::Parse {
-            file: source.to_string(),
-            message: e.to_string(),
-        })?;
+        let robot = urdf_rs::read_from_string(text)
+            .map_err(|e| ModelError::Parse { file: source.to_string(), message: e.to_string() })?;
         crate::loader::build(robot, source)
     }
 
@@ -189,26 +184,9 @@ impl Model {
             }
             dof_paths[i] = path;
         }
-        let link_by_name = links
-            .iter()
-            .enumerate()
-            .map(|(i, l)| (l.name.clone(), LinkId(i)))
-            .collect();
-        let joint_by_name = joints
-            .iter()
-            .enumerate()
-            .map(|(i, j)| (j.name.clone(), JointId(i)))
-            .collect();
-        Self {
-            source,
-            name,
-            links,
-            joints,
-            dofs,
-            dof_paths,
-            link_by_name,
-            joint_by_name,
-        }
+        let link_by_name = links.iter().enumerate().map(|(i, l)| (l.name.clone(), LinkId(i))).collect();
+        let joint_by_name = joints.iter().enumerate().map(|(i, j)| (j.name.clone(), JointId(i))).collect();
+        Self { source, name, links, joints, dofs, dof_paths, link_by_name, joint_by_name }
     }
 
     /// The robot's name attribute.
@@ -264,10 +242,7 @@ impl Model {
 
     /// The link or frame called `name`.
     pub fn frame(&self, name: &str) -> Result<LinkId, KinematicsError> {
-        self.link_by_name
-            .get(name)
-            .copied()
-            .ok_or_else(|| KinematicsError::UnknownFrame(name.to_string()))
+        self.link_by_name.get(name).copied().ok_or_else(|| KinematicsError::UnknownFrame(name.to_string()))
     }
 
     #[must_use]
@@ -277,22 +252,15 @@ impl Model {
 
     /// Position of the movable joint `name` in the joint vector.
     pub fn dof_index(&self, name: &str) -> Result<usize, KinematicsError> {
-        let id = self
-            .joint_by_name
-            .get(name)
-            .ok_or_else(|| KinematicsError::UnknownJoint(name.to_string()))?;
-        self.joints[id.0]
-            .dof
-            .ok_or_else(|| KinematicsError::FixedJoint(name.to_string()))
+        let id = self.joint_by_name.get(name).ok_or_else(|| KinematicsError::UnknownJoint(name.to_string()))?;
+        self.joints[id.0].dof.ok_or_else(|| KinematicsError::FixedJoint(name.to_string()))
     }
 
     /// (lower, upper) of every movable joint in joint-vector order; ±∞ for continuous joints.
     pub fn limits(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
-        self.dofs.iter().map(|j| {
-            self.joints[j.0]
-                .limits
-                .map_or((f64::NEG_INFINITY, f64::INFINITY), |l| (l.lower, l.upper))
-        })
+        self.dofs
+            .iter()
+            .map(|j| self.joints[j.0].limits.map_or((f64::NEG_INFINITY, f64::INFINITY), |l| (l.lower, l.upper)))
     }
 
     /// Joint-vector indices of the movable joints between the root and `link`, root first.
@@ -310,17 +278,10 @@ impl Model {
     /// Checks a joint vector: right length, every value finite.
     pub fn check_configuration(&self, q: &[f64]) -> Result<(), KinematicsError> {
         if q.len() != self.dofs.len() {
-            return Err(KinematicsError::WrongJointCount {
-                expected: self.dofs.len(),
-                got: q.len(),
-            });
+            return Err(KinematicsError::WrongJointCount { expected: self.dofs.len(), got: q.len() });
         }
         if let Some((index, &value)) = q.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(KinematicsError::NonFiniteJoint {
-                index,
-                name: self.dof_joint(index).name.clone(),
-                value,
-            });
+            return Err(KinematicsError::NonFiniteJoint { index, name: self.dof_joint(index).name.clone(), value });
         }
         Ok(())
     }
@@ -330,14 +291,12 @@ impl Model {
     pub(crate) fn joint_motion(joint: &Joint, q: f64) -> Isometry3<f64> {
         match joint.kind {
             JointKind::Fixed => Isometry3::identity(),
-            JointKind::Revolute | JointKind::Continuous => Isometry3::from_parts(
-                Translation3::identity(),
-                UnitQuaternion::from_axis_angle(&joint.axis, q),
-            ),
-            JointKind::Prismatic => Isometry3::from_parts(
-                Translation3::from(joint.axis.into_inner() * q),
-                UnitQuaternion::identity(),
-            ),
+            JointKind::Revolute | JointKind::Continuous => {
+                Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&joint.axis, q))
+            }
+            JointKind::Prismatic => {
+                Isometry3::from_parts(Translation3::from(joint.axis.into_inner() * q), UnitQuaternion::identity())
+            }
         }
     }
 }

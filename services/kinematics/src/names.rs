@@ -3,14 +3,8 @@
 //! frames up by these names.
 
 /// The arm joints, in joint-vector order (positions 0–5 of the assembly's `q`).
-pub const ARM_JOINTS: [&str; 6] = [
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-];
+pub const ARM_JOINTS: [&str; 6] =
+    ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"];
 
 /// The hand joints, in the hand's order 4 · finger + joint (positions 6–21 of the assembly's `q`).
 pub const HAND_JOINTS: [&str; 16] = [

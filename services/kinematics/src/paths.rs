@@ -25,27 +25,14 @@ fn steps(length_m: f64, speed_m_s: f64, rate_hz: f64) -> usize {
 /// A horizontal circle of `radius_m` around `centre` (whose orientation is kept), starting at
 /// `centre + radius·x`, traced `turns` times at `speed_m_s`.
 #[must_use]
-pub fn circle(
-    centre: &Isometry3<f64>,
-    radius_m: f64,
-    speed_m_s: f64,
-    rate_hz: f64,
-    turns: f64,
-) -> Samples {
-    let n = steps(
-        2.0 * std::f64::consts::PI * radius_m * turns,
-        speed_m_s,
-        rate_hz,
-    );
+pub fn circle(centre: &Isometry3<f64>, radius_m: f64, speed_m_s: f64, rate_hz: f64, turns: f64) -> Samples {
+    let n = steps(2.0 * std::f64::consts::PI * radius_m * turns, speed_m_s, rate_hz);
     let omega = speed_m_s / radius_m / rate_hz;
     (0..=n)
         .map(|i| {
             let a = omega * i as f64;
             let offset = Vector3::new(radius_m * a.cos(), radius_m * a.sin(), 0.0);
-            Isometry3::from_parts(
-                Translation3::from(centre.translation.vector + offset),
-                centre.rotation,
-            )
+            Isometry3::from_parts(Translation3::from(centre.translation.vector + offset), centre.rotation)
         })
         .collect()
 }
@@ -64,10 +51,7 @@ pub fn line_there_and_back(
     there
         .chain(back)
         .map(|s| {
-            Isometry3::from_parts(
-                Translation3::from(start.translation.vector + displacement_m * s),
-                start.rotation,
-            )
+            Isometry3::from_parts(Translation3::from(start.translation.vector + displacement_m * s), start.rotation)
         })
         .collect()
 }
@@ -92,8 +76,7 @@ pub fn arc(
             let a = angle_rad * i as f64 / n as f64;
             let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a);
             let p = pivot + turn * r;
-            let orientation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a * wrist_ratio)
-                * start.rotation;
+            let orientation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a * wrist_ratio) * start.rotation;
             Isometry3::from_parts(Translation3::from(p), orientation)
         })
         .collect()
@@ -110,9 +93,7 @@ pub fn wrist_turn(
 ) -> Samples {
     let axis = nalgebra::Unit::new_normalize(axis);
     let n = steps(angle_rad, rate_rad_s, rate_hz);
-    let profile = (0..=n)
-        .map(|i| i as f64 / n as f64)
-        .chain((0..n).rev().map(|i| i as f64 / n as f64));
+    let profile = (0..=n).map(|i| i as f64 / n as f64).chain((0..n).rev().map(|i| i as f64 / n as f64));
     profile
         .map(|s| {
             let turn = UnitQuaternion::from_axis_angle(&axis, angle_rad * s);
@@ -136,45 +117,21 @@ pub fn seeded_teleop(start: &Isometry3<f64>, samples: usize, rate_hz: f64, seed:
     let mut r = start.rotation;
     while out.len() < samples {
         let goal = centre
-            + Vector3::new(
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-            )
-            .component_mul(&half);
-        let tilt = Vector3::new(
-            rng.range(-1.0, 1.0),
-            rng.range(-1.0, 1.0),
-            rng.range(-1.0, 1.0),
-        );
-        let tilt = if tilt.norm() > 1.0 {
-            tilt.normalize()
-        } else {
-            tilt
-        } * 0.5;
+            + Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)).component_mul(&half);
+        let tilt = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+        let tilt = if tilt.norm() > 1.0 { tilt.normalize() } else { tilt } * 0.5;
         let goal_r = UnitQuaternion::from_scaled_axis(tilt) * start.rotation;
         let speed = rng.range(0.05, 0.4);
         // Half of the moves bow out sideways into an arc.
-        let bow = if rng.unit() < 0.5 {
-            rng.range(-0.5, 0.5)
-        } else {
-            0.0
-        };
+        let bow = if rng.unit() < 0.5 { rng.range(-0.5, 0.5) } else { 0.0 };
         let chord = goal - p;
-        let side = chord
-            .cross(&Vector3::z())
-            .try_normalize(1e-9)
-            .unwrap_or_else(Vector3::x)
-            * (bow * chord.norm());
+        let side = chord.cross(&Vector3::z()).try_normalize(1e-9).unwrap_or_else(Vector3::x) * (bow * chord.norm());
         let length = chord.norm() * (1.0 + 2.7 * bow * bow); // arc length of the bowed path, approximately
         let n = steps(length.max(1e-3), speed, rate_hz);
         for i in 1..=n {
             let s = i as f64 / n as f64;
             let pos = p + chord * s + side * (4.0 * s * (1.0 - s));
-            out.push(Isometry3::from_parts(
-                Translation3::from(pos),
-                r.slerp(&goal_r, s),
-            ));
+            out.push(Isometry3::from_parts(Translation3::from(pos), r.slerp(&goal_r, s)));
             if out.len() == samples {
                 break;
             }
@@ -194,10 +151,7 @@ mod tests {
         let start = Isometry3::translation(0.5, 0.1, 0.4);
         for (samples, speed) in [
             (circle(&start, 0.05, 0.1, 500.0, 1.0), 0.1),
-            (
-                line_there_and_back(&start, Vector3::new(0.3, 0.0, 0.0), 0.25, 500.0),
-                0.25,
-            ),
+            (line_there_and_back(&start, Vector3::new(0.3, 0.0, 0.0), 0.25, 500.0), 0.25),
             (arc(&start, Vector3::zeros(), 1.0, 0.3, 500.0, 1.0), 0.3),
         ] {
             for w in samples.windows(2) {
@@ -207,11 +161,7 @@ mod tests {
         }
         let teleop = seeded_teleop(&start, 5000, 500.0, 3);
         assert_eq!(teleop.len(), 5000);
-        assert_eq!(
-            teleop,
-            seeded_teleop(&start, 5000, 500.0, 3),
-            "seeded: reproducible"
-        );
+        assert_eq!(teleop, seeded_teleop(&start, 5000, 500.0, 3), "seeded: reproducible");
         for w in teleop.windows(2) {
             let step = (w[1].translation.vector - w[0].translation.vector).norm();
             // Bowed moves go up to ~1.8× faster at mid-arc than their nominal speed.

@@ -50,8 +50,7 @@ fn thumb_tip(q: [f64; 4]) -> Vector3<f64> {
     let p1 = Vector3::new(-0.027, 0.005, 0.0399);
     let tip_from_1 = rz(q[1])
         * (Vector3::new(0.0, 0.0, 0.0177)
-            + ry(q[2])
-                * (Vector3::new(0.0, 0.0, 0.0514) + ry(q[3]) * Vector3::new(0.0, 0.0, 0.0423)));
+            + ry(q[2]) * (Vector3::new(0.0, 0.0, 0.0514) + ry(q[3]) * Vector3::new(0.0, 0.0, 0.0423)));
     base + r_base * r0 * (p1 + tip_from_1)
 }
 
@@ -63,35 +62,18 @@ fn hand_tips(model: &Model, q_hand: &[f64; 16]) -> Vec<Vector3<f64>> {
     }
     let mut poses = model.new_poses();
     model.forward_kinematics(&q, &mut poses).expect("fk");
-    names::FINGERTIPS
-        .iter()
-        .map(|t| {
-            poses
-                .relative(palm, model.frame(t).expect("tip"))
-                .translation
-                .vector
-        })
-        .collect()
+    names::FINGERTIPS.iter().map(|t| poses.relative(palm, model.frame(t).expect("tip")).translation.vector).collect()
 }
 
 fn expected_tips(q: &[f64; 16]) -> Vec<Vector3<f64>> {
     let f = |i: usize| [q[4 * i], q[4 * i + 1], q[4 * i + 2], q[4 * i + 3]];
-    vec![
-        finger_tip(0, f(0)),
-        finger_tip(1, f(1)),
-        finger_tip(2, f(2)),
-        thumb_tip(f(3)),
-    ]
+    vec![finger_tip(0, f(0)), finger_tip(1, f(1)), finger_tip(2, f(2)), thumb_tip(f(3))]
 }
 
 fn assert_tips(model: &Model, q: &[f64; 16], what: &str) {
     let got = hand_tips(model, q);
     for (i, (g, e)) in got.iter().zip(expected_tips(q)).enumerate() {
-        assert!(
-            (g - e).norm() < 1e-12,
-            "{what}: {} tip {g:?} vs hand-computed {e:?}",
-            names::FINGERS[i]
-        );
+        assert!((g - e).norm() < 1e-12, "{what}: {} tip {g:?} vs hand-computed {e:?}", names::FINGERS[i]);
     }
 }
 
@@ -99,21 +81,14 @@ fn limits(model: &Model) -> Vec<(f64, f64)> {
     names::HAND_JOINTS
         .iter()
         .map(|n| {
-            model
-                .dof_joint(model.dof_index(n).expect("joint"))
-                .limits
-                .map(|l| (l.lower, l.upper))
-                .expect("bounded")
+            model.dof_joint(model.dof_index(n).expect("joint")).limits.map(|l| (l.lower, l.upper)).expect("bounded")
         })
         .collect()
 }
 
 #[test]
 fn home_pose_fingertips() {
-    for model in [
-        Model::allegro_right().expect("hand"),
-        Model::ur5_allegro().expect("assembly"),
-    ] {
+    for model in [Model::allegro_right().expect("hand"), Model::ur5_allegro().expect("assembly")] {
         // Home: every joint at zero, except the thumb's base rotation at its lower limit.
         let mut q = [0.0; 16];
         q[12] = 0.263;
@@ -149,10 +124,7 @@ fn fingertips_at_the_joint_limits() {
     }
     let tips = hand_tips(&model, &grasp);
     for tip in &tips[..3] {
-        assert!(
-            tip.x > 0.05,
-            "flexed fingertip {tip:?} should be on the palm side"
-        );
+        assert!(tip.x > 0.05, "flexed fingertip {tip:?} should be on the palm side");
     }
 }
 
@@ -181,33 +153,15 @@ fn limits_are_the_vendor_ones() {
     let arm: Vec<(f64, f64)> = names::ARM_JOINTS
         .iter()
         .map(|n| {
-            model
-                .dof_joint(model.dof_index(n).expect("joint"))
-                .limits
-                .map(|l| (l.lower, l.upper))
-                .expect("bounded")
+            model.dof_joint(model.dof_index(n).expect("joint")).limits.map(|l| (l.lower, l.upper)).expect("bounded")
         })
         .collect();
     let tau = 2.0 * std::f64::consts::PI;
     let pi = std::f64::consts::PI;
-    assert_eq!(
-        arm,
-        vec![
-            (-tau, tau),
-            (-tau, tau),
-            (-pi, pi),
-            (-tau, tau),
-            (-tau, tau),
-            (-tau, tau)
-        ]
-    );
+    assert_eq!(arm, vec![(-tau, tau), (-tau, tau), (-pi, pi), (-tau, tau), (-tau, tau), (-tau, tau)]);
     // Joint vector order: arm, then hand in 4·finger + joint order.
     let order: Vec<&str> = model.dof_names().collect();
-    let expected_order: Vec<&str> = names::ARM_JOINTS
-        .iter()
-        .chain(names::HAND_JOINTS.iter())
-        .copied()
-        .collect();
+    let expected_order: Vec<&str> = names::ARM_JOINTS.iter().chain(names::HAND_JOINTS.iter()).copied().collect();
     assert_eq!(order, expected_order);
 }
 
@@ -228,16 +182,10 @@ fn taxel_frames_lie_on_the_fingertip_surface() {
         }
         model.forward_kinematics(&q, &mut poses).expect("fk");
         for (f, finger) in names::FINGERS.iter().enumerate() {
-            let distal = model
-                .frame(&format!("{finger}_link_3"))
-                .expect("distal link");
+            let distal = model.frame(&format!("{finger}_link_3")).expect("distal link");
             let tip = model.frame(names::FINGERTIPS[f]).expect("tip");
             // The fingertip surface: the distal link's collision capsule.
-            let caps: Vec<_> = collision
-                .capsules()
-                .iter()
-                .filter(|c| c.link == distal)
-                .collect();
+            let caps: Vec<_> = collision.capsules().iter().filter(|c| c.link == distal).collect();
             assert_eq!(caps.len(), 1, "{finger}: one capsule on the distal phalanx");
             let (a, b) = caps[0].world_segment(poses.get(distal));
             for k in 0..4 {
@@ -246,16 +194,9 @@ fn taxel_frames_lie_on_the_fingertip_surface() {
                 let p = Point3::from(taxel.translation.vector);
                 let (on_axis, _) = closest_points_segments(&a, &b, &p, &p);
                 let radial = p - on_axis;
-                assert!(
-                    (radial.norm() - caps[0].radius_m).abs() < 1e-9,
-                    "{name}: {} m from the axis",
-                    radial.norm()
-                );
+                assert!((radial.norm() - caps[0].radius_m).abs() < 1e-9, "{name}: {} m from the axis", radial.norm());
                 let z = taxel.rotation * Vector3::z();
-                assert!(
-                    (z - radial.normalize()).norm() < 1e-9,
-                    "{name}: z is not the outward normal"
-                );
+                assert!((z - radial.normalize()).norm() < 1e-9, "{name}: z is not the outward normal");
                 // On the palmar side (+x of the tip frame): where the fingertip touches.
                 let local = poses.relative(tip, model.frame(&name).expect("taxel"));
                 assert!(local.translation.x > 0.005, "{name} not on the palmar side");
@@ -269,34 +210,17 @@ fn taxel_frames_lie_on_the_fingertip_surface() {
 #[test]
 fn masses_make_a_plausible_body() {
     let model = Model::ur5_allegro().expect("assembly");
-    let total: f64 = model
-        .links()
-        .iter()
-        .filter_map(|l| l.inertial.as_ref())
-        .map(|i| i.mass_kg)
-        .sum();
+    let total: f64 = model.links().iter().filter_map(|l| l.inertial.as_ref()).map(|i| i.mass_kg).sum();
     let arm = 4.0 + 3.7 + 8.393 + 2.275 + 1.219 + 1.219 + 0.1879;
-    assert!(
-        (total - arm - 1.1 - 0.05).abs() < 1e-6,
-        "total mass {total}"
-    );
+    assert!((total - arm - 1.1 - 0.05).abs() < 1e-6, "total mass {total}");
     for link in model.links() {
         let has_geometry = !link.collisions.is_empty();
-        assert_eq!(
-            link.inertial.is_some(),
-            has_geometry,
-            "{}: bodies have mass, frames have none",
-            link.name
-        );
+        assert_eq!(link.inertial.is_some(), has_geometry, "{}: bodies have mass, frames have none", link.name);
         if let Some(i) = &link.inertial {
             // Positive definite inertia satisfying the triangle inequality.
             let e = i.inertia.symmetric_eigenvalues();
             assert!(e.iter().all(|&v| v > 0.0), "{}: inertia {e:?}", link.name);
-            assert!(
-                e[0] + e[1] >= e[2] - 1e-12
-                    && e[1] + e[2] >= e[0] - 1e-12
-                    && e[0] + e[2] >= e[1] - 1e-12
-            );
+            assert!(e[0] + e[1] >= e[2] - 1e-12 && e[1] + e[2] >= e[0] - 1e-12 && e[0] + e[2] >= e[1] - 1e-12);
         }
     }
 }

@@ -10,14 +10,8 @@ use teleop_kinematics::{Model, names};
 /// UR5 DH parameters (the controller's kinematics): a, d, alpha per joint.
 const A: [f64; 6] = [0.0, -0.425, -0.39225, 0.0, 0.0, 0.0];
 const D: [f64; 6] = [0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823];
-const ALPHA: [f64; 6] = [
-    std::f64::consts::FRAC_PI_2,
-    0.0,
-    0.0,
-    std::f64::consts::FRAC_PI_2,
-    -std::f64::consts::FRAC_PI_2,
-    0.0,
-];
+const ALPHA: [f64; 6] =
+    [std::f64::consts::FRAC_PI_2, 0.0, 0.0, std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_2, 0.0];
 
 /// Flange pose in the controller's base frame: Π Rz(θ) Tz(d) Tx(a) Rx(α).
 fn dh_forward(q: &[f64]) -> Matrix4<f64> {
@@ -41,13 +35,7 @@ fn dh_forward(q: &[f64]) -> Matrix4<f64> {
 /// resolve angles below ~1e-8 rad).
 fn rotation_angle(r: &Rotation3<f64>) -> f64 {
     let m = r.matrix();
-    let s = 0.5
-        * nalgebra::Vector3::new(
-            m[(2, 1)] - m[(1, 2)],
-            m[(0, 2)] - m[(2, 0)],
-            m[(1, 0)] - m[(0, 1)],
-        )
-        .norm();
+    let s = 0.5 * nalgebra::Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]).norm();
     let c = 0.5 * (m.trace() - 1.0);
     s.atan2(c)
 }
@@ -55,10 +43,7 @@ fn rotation_angle(r: &Rotation3<f64>) -> f64 {
 fn check(model: &Model, configurations: usize, seed: u64) {
     let base = model.frame(names::CONTROLLER_BASE).expect("base frame");
     let tool0 = model.frame(names::TOOL0).expect("tool0 frame");
-    let arm: Vec<usize> = names::ARM_JOINTS
-        .iter()
-        .map(|j| model.dof_index(j).expect("arm joint"))
-        .collect();
+    let arm: Vec<usize> = names::ARM_JOINTS.iter().map(|j| model.dof_index(j).expect("arm joint")).collect();
     let limits: Vec<(f64, f64)> = model.limits().collect();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut poses = model.new_poses();
@@ -78,16 +63,8 @@ fn check(model: &Model, configurations: usize, seed: u64) {
         worst_m = worst_m.max(dp);
         worst_rad = worst_rad.max(dr);
     }
-    assert!(
-        worst_m <= 1e-9,
-        "{}: worst position difference {worst_m:e} m",
-        model.name()
-    );
-    assert!(
-        worst_rad <= 1e-9,
-        "{}: worst orientation difference {worst_rad:e} rad",
-        model.name()
-    );
+    assert!(worst_m <= 1e-9, "{}: worst position difference {worst_m:e} m", model.name());
+    assert!(worst_rad <= 1e-9, "{}: worst orientation difference {worst_rad:e} rad", model.name());
 }
 
 #[test]
@@ -107,15 +84,9 @@ fn zero_configuration_is_the_known_flange_pose() {
     let model = Model::ur5().expect("ur5 loads");
     let mut poses = model.new_poses();
     model.forward_kinematics(&[0.0; 6], &mut poses).expect("fk");
-    let t = poses
-        .get(model.frame("tool0").expect("tool0"))
-        .translation
-        .vector;
+    let t = poses.get(model.frame("tool0").expect("tool0")).translation.vector;
     let expected = [0.81725, 0.19145, 0.089159 - 0.09465];
     for i in 0..3 {
-        assert!(
-            (t[i] - expected[i]).abs() < 1e-12,
-            "tool0 {t:?} vs {expected:?}"
-        );
+        assert!((t[i] - expected[i]).abs() < 1e-12, "tool0 {t:?} vs {expected:?}");
     }
 }

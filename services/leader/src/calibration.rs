@@ -39,11 +39,7 @@ impl GloveCalibration {
     /// The identity: angles pass through unchanged (no calibration on file).
     #[must_use]
     pub fn identity(operator: &str) -> Self {
-        Self {
-            operator: operator.into(),
-            open_rad: [[0.0, 0.0, 0.0]; 3],
-            fist_rad: [[1.0, 1.0, 1.0]; 3],
-        }
+        Self { operator: operator.into(), open_rad: [[0.0, 0.0, 0.0]; 3], fist_rad: [[1.0, 1.0, 1.0]; 3] }
     }
 
     pub fn validate(&self) -> Result<(), CalibrationError> {
@@ -51,9 +47,7 @@ impl GloveCalibration {
             for j in 0..ANGLES_PER_FINGER {
                 let (o, c) = (self.open_rad[f][j], self.fist_rad[f][j]);
                 if !(o.is_finite() && c.is_finite()) {
-                    return Err(CalibrationError::Invalid(format!(
-                        "finger {f} angle {j}: non-finite calibration"
-                    )));
+                    return Err(CalibrationError::Invalid(format!("finger {f} angle {j}: non-finite calibration")));
                 }
                 // Abduction (j = 0) may barely move between the postures; pitches must.
                 let min = if j == 0 { 1e-3 } else { MIN_PITCH_RANGE_RAD };
@@ -83,9 +77,7 @@ impl GloveCalibration {
     fn path(dir: &Path, operator: &str) -> Result<PathBuf, CalibrationError> {
         let ok = !operator.is_empty()
             && operator.len() <= 64
-            && operator
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+            && operator.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
         if !ok {
             return Err(CalibrationError::BadOperator(operator.into()));
         }
@@ -95,10 +87,7 @@ impl GloveCalibration {
     pub fn save(&self, dir: &Path) -> Result<PathBuf, CalibrationError> {
         self.validate()?;
         let path = Self::path(dir, &self.operator)?;
-        let err = |reason: String| CalibrationError::File {
-            path: path.clone(),
-            reason,
-        };
+        let err = |reason: String| CalibrationError::File { path: path.clone(), reason };
         std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
         let text = toml::to_string(self).map_err(|e| err(e.to_string()))?;
         // Write then rename, so a crash never leaves half a calibration.
@@ -115,16 +104,11 @@ impl GloveCalibration {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(e) => {
-                return Err(CalibrationError::File {
-                    path,
-                    reason: e.to_string(),
-                });
+                return Err(CalibrationError::File { path, reason: e.to_string() });
             }
         };
-        let cal: Self = toml::from_str(&text).map_err(|e| CalibrationError::File {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
+        let cal: Self =
+            toml::from_str(&text).map_err(|e| CalibrationError::File { path: path.clone(), reason: e.to_string() })?;
         cal.validate()?;
         Ok(Some(cal))
     }
@@ -204,16 +188,9 @@ impl CalibrationRoutine {
     /// The calibration, once both postures are in.
     pub fn finish(&self) -> Result<GloveCalibration, CalibrationError> {
         if self.posture != Posture::Done {
-            return Err(CalibrationError::Invalid(format!(
-                "calibration incomplete: waiting for {:?}",
-                self.posture
-            )));
+            return Err(CalibrationError::Invalid(format!("calibration incomplete: waiting for {:?}", self.posture)));
         }
-        let cal = GloveCalibration {
-            operator: self.operator.clone(),
-            open_rad: self.open,
-            fist_rad: self.fist,
-        };
+        let cal = GloveCalibration { operator: self.operator.clone(), open_rad: self.open, fist_rad: self.fist };
         cal.validate()?;
         Ok(cal)
     }
@@ -224,8 +201,7 @@ mod tests {
     use super::*;
 
     fn dir(name: &str) -> PathBuf {
-        let d =
-            std::env::temp_dir().join(format!("teleop-calibrations-{name}-{}", std::process::id()));
+        let d = std::env::temp_dir().join(format!("teleop-calibrations-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         d
     }
@@ -247,9 +223,7 @@ mod tests {
         let d = dir("routine");
         let path = cal.save(&d).expect("saved");
         assert!(path.ends_with("ada.toml"));
-        let back = GloveCalibration::load(&d, "ada")
-            .expect("loads")
-            .expect("present");
+        let back = GloveCalibration::load(&d, "ada").expect("loads").expect("present");
         assert_eq!(back, cal);
         assert!(GloveCalibration::load(&d, "grace").expect("ok").is_none());
         let n = back.apply(&fist);

@@ -43,11 +43,7 @@ struct DeviceView {
 
 fn view(s: &v1::HapticDeviceState) -> Option<DeviceView> {
     let pose = convert::to_isometry(s.pose.as_ref()?).ok()?;
-    let lin = s
-        .velocity
-        .as_ref()
-        .and_then(|t| t.linear_m_s.as_ref())
-        .map(|v| convert::to_vector3(v, "velocity"));
+    let lin = s.velocity.as_ref().and_then(|t| t.linear_m_s.as_ref()).map(|v| convert::to_vector3(v, "velocity"));
     let velocity = match lin {
         Some(Ok(v)) => v,
         Some(Err(_)) => return None,
@@ -58,21 +54,8 @@ fn view(s: &v1::HapticDeviceState) -> Option<DeviceView> {
     if glove {
         angles.copy_from_slice(&s.glove_angles_rad);
     }
-    let valid_ns = s.header.as_ref().map_or(0, |h| {
-        if h.valid_ns != 0 {
-            h.valid_ns
-        } else {
-            h.stamp_ns
-        }
-    });
-    Some(DeviceView {
-        pose,
-        velocity,
-        angles,
-        glove,
-        clutch_bits: s.buttons,
-        valid_ns,
-    })
+    let valid_ns = s.header.as_ref().map_or(0, |h| if h.valid_ns != 0 { h.valid_ns } else { h.stamp_ns });
+    Some(DeviceView { pose, velocity, angles, glove, clutch_bits: s.buttons, valid_ns })
 }
 
 pub struct HapticsService {
@@ -92,12 +75,7 @@ impl HapticsService {
     /// Rendering beside an operator service that drives the shared mapping.
     #[must_use]
     pub fn new(cfg: HapticsConfig, shared: LeaderShared, monitor: Option<MonitorHandle>) -> Self {
-        Self {
-            cfg,
-            shared,
-            drives_mapping: false,
-            monitor,
-        }
+        Self { cfg, shared, drives_mapping: false, monitor }
     }
 
     /// Rendering alone: it keeps its own mapping (clutch included) up to date.
@@ -107,12 +85,7 @@ impl HapticsService {
         monitor: Option<MonitorHandle>,
     ) -> Result<Self, String> {
         let shared = LeaderShared::new(OperatorMapping::new(mapping)?);
-        Ok(Self {
-            cfg,
-            shared,
-            drives_mapping: true,
-            monitor,
-        })
+        Ok(Self { cfg, shared, drives_mapping: true, monitor })
     }
 
     async fn run_inner(self, bus: Bus, shutdown: Shutdown) -> Result<(), ServiceError> {
@@ -121,14 +94,11 @@ impl HapticsService {
         let force_pub = bus.publisher(&keys::HAPTIC_FORCE_COMMAND, SERVICE).await?;
         let event_pub = bus.publisher(&keys::HAPTIC_EVENTS, SERVICE).await?;
         let mut health = HealthReporter::new(&bus, SERVICE).await?;
-        let states = bus
-            .subscriber(&keys::HAPTIC_DEVICE_STATE, SubscribeOptions::latest())
-            .await?;
+        let states = bus.subscriber(&keys::HAPTIC_DEVICE_STATE, SubscribeOptions::latest()).await?;
         let forces = bus
             .subscriber(
                 &keys::FINGER_FORCES,
-                SubscribeOptions::latest()
-                    .stale_after(Duration::from_secs_f64(cfg.finger_forces_timeout_ms / 1e3)),
+                SubscribeOptions::latest().stale_after(Duration::from_secs_f64(cfg.finger_forces_timeout_ms / 1e3)),
             )
             .await?;
         let mut channels = [FingerChannel::new(&cfg.finger); 3];
@@ -137,15 +107,11 @@ impl HapticsService {
         let mut last_forces: Option<(Instant, v1::FingerForces)> = None;
         let mut last_valid_ns: Option<i64> = None;
         let mut link_issue: Option<String> = None;
-        let (mut commands, mut bad_states, mut bad_forces, mut stale_cycles) =
-            (0u64, 0u64, 0u64, 0u64);
+        let (mut commands, mut bad_states, mut bad_forces, mut stale_cycles) = (0u64, 0u64, 0u64, 0u64);
         let forces_timeout = Duration::from_secs_f64(cfg.finger_forces_timeout_ms.max(0.0) / 1e3);
         let state_timeout = Duration::from_millis(cfg.state_timeout_ms.max(1));
         let mut health_tick = tokio::time::interval(Duration::from_secs(1));
-        info!(
-            "haptic rendering running (passivity {})",
-            if cfg.finger.passivity { "on" } else { "off" }
-        );
+        info!("haptic rendering running (passivity {})", if cfg.finger.passivity { "on" } else { "off" });
         loop {
             let state = tokio::select! {
                 () = shutdown.wait() => break,
@@ -169,16 +135,13 @@ impl HapticsService {
                 continue;
             };
             let dt = match last_valid_ns {
-                Some(prev) if dev.valid_ns > prev => {
-                    ((dev.valid_ns - prev) as f64 / 1e9).clamp(1e-4, 0.02)
-                }
+                Some(prev) if dev.valid_ns > prev => ((dev.valid_ns - prev) as f64 / 1e9).clamp(1e-4, 0.02),
                 _ => 0.001,
             };
             last_valid_ns = Some(dev.valid_ns);
 
             if let Some(ff) = forces.latest() {
-                let ok =
-                    ff.normal_force_n.len() >= 4 && ff.normal_force_n.iter().all(|f| f.is_finite());
+                let ok = ff.normal_force_n.len() >= 4 && ff.normal_force_n.iter().all(|f| f.is_finite());
                 if ok {
                     for (g, src) in cfg.glove_sources.iter().enumerate() {
                         if let Some(e) = ff.energy_j.get(*src) {
@@ -198,17 +161,10 @@ impl HapticsService {
                         v1::HapticEventKind::LinkDegraded,
                         format!("feedback fades out, follower told to hold: {reason}"),
                     ),
-                    None => (
-                        v1::HapticEventKind::LinkRecovered,
-                        "link healthy: feedback fades back in".to_owned(),
-                    ),
+                    None => (v1::HapticEventKind::LinkRecovered, "link healthy: feedback fades back in".to_owned()),
                 };
                 warn!("{detail}");
-                let mut ev = v1::HapticEvent {
-                    header: None,
-                    kind: kind as i32,
-                    detail,
-                };
+                let mut ev = v1::HapticEvent { header: None, kind: kind as i32, detail };
                 if let Err(e) = event_pub.put(&mut ev).await {
                     warn!("haptic event not sent: {e}");
                 }
@@ -216,10 +172,8 @@ impl HapticsService {
             }
             let gain = fade.step(link_issue.is_none(), dt, &cfg.link);
 
-            let fresh = last_forces
-                .as_ref()
-                .filter(|(at, ff)| at.elapsed() <= forces_timeout && !ff.stale)
-                .map(|(_, ff)| ff);
+            let fresh =
+                last_forces.as_ref().filter(|(at, ff)| at.elapsed() <= forces_timeout && !ff.stale).map(|(_, ff)| ff);
             if fresh.is_none() {
                 stale_cycles += 1;
             }
@@ -230,11 +184,7 @@ impl HapticsService {
                     ch.observe_pitch(dev.angles[g * 3 + 1], dt, &cfg.finger);
                 }
                 let wanted = match fresh {
-                    Some(ff) if fingers_ok(g) => ff
-                        .normal_force_n
-                        .get(cfg.glove_sources[g])
-                        .copied()
-                        .unwrap_or(0.0),
+                    Some(ff) if fingers_ok(g) => ff.normal_force_n.get(cfg.glove_sources[g]).copied().unwrap_or(0.0),
                     _ => 0.0,
                 };
                 finger_forces[g] = ch.step(wanted, gain, dt, &cfg.finger);
@@ -249,26 +199,14 @@ impl HapticsService {
                 if self.drives_mapping {
                     m.update(&dev.pose, clutch);
                 }
-                if m.clutching() {
-                    Vector3::zeros()
-                } else {
-                    m.leader_penetration(&dev.pose)
-                }
+                if m.clutching() { Vector3::zeros() } else { m.leader_penetration(&dev.pose) }
             });
             let w = arm_wrench(&penetration, &dev.velocity, &cfg.arm);
             let mut cmd = v1::HapticForceCommand {
                 header: None,
                 wrench: Some(v1::Wrench {
-                    force_n: Some(v1::Vector3 {
-                        x: w[0],
-                        y: w[1],
-                        z: w[2],
-                    }),
-                    torque_nm: Some(v1::Vector3 {
-                        x: w[3],
-                        y: w[4],
-                        z: w[5],
-                    }),
+                    force_n: Some(v1::Vector3 { x: w[0], y: w[1], z: w[2] }),
+                    torque_nm: Some(v1::Vector3 { x: w[3], y: w[4], z: w[5] }),
                 }),
                 finger_forces_n: finger_forces.to_vec(),
             };

@@ -42,8 +42,5 @@ pub fn leader_services(
     monitor: Option<teleop_bus::monitor::MonitorHandle>,
 ) -> Result<(OperatorService, HapticsService), String> {
     let shared = LeaderShared::new(mapping::OperatorMapping::new(operator.mapping.clone())?);
-    Ok((
-        OperatorService::new(operator, shared.clone(), monitor.clone()),
-        HapticsService::new(haptics, shared, monitor),
-    ))
+    Ok((OperatorService::new(operator, shared.clone(), monitor.clone()), HapticsService::new(haptics, shared, monitor)))
 }

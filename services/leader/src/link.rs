@@ -27,13 +27,7 @@ pub struct LinkConfig {
 
 impl Default for LinkConfig {
     fn default() -> Self {
-        Self {
-            max_rtt_ms: 150.0,
-            fade_out_s: 0.3,
-            fade_in_s: 1.0,
-            recover_s: 1.0,
-            check_period_ms: 20,
-        }
+        Self { max_rtt_ms: 150.0, fade_out_s: 0.3, fade_in_s: 1.0, recover_s: 1.0, check_period_ms: 20 }
     }
 }
 
@@ -49,19 +43,12 @@ pub struct LinkGuard {
 impl LinkGuard {
     #[must_use]
     pub fn new(monitor: Option<MonitorHandle>, cfg: LinkConfig) -> Self {
-        Self {
-            monitor,
-            cfg,
-            last_check: None,
-            degraded: None,
-        }
+        Self { monitor, cfg, last_check: None, degraded: None }
     }
 
     /// Why the link is unusable for feedback, if it is (re-evaluated every `check_period_ms`).
     pub fn degraded(&mut self) -> Option<&str> {
-        let due = self
-            .last_check
-            .is_none_or(|t| t.elapsed() >= Duration::from_millis(self.cfg.check_period_ms));
+        let due = self.last_check.is_none_or(|t| t.elapsed() >= Duration::from_millis(self.cfg.check_period_ms));
         if due {
             self.last_check = Some(Instant::now());
             self.degraded = self.monitor.as_ref().and_then(|m| {
@@ -73,10 +60,7 @@ impl LinkGuard {
                         rtt.p99_ms, l.pings_lost
                     ))
                 } else if rtt.samples > 0 && rtt.p99_ms > self.cfg.max_rtt_ms {
-                    Some(format!(
-                        "RTT p99 {:.1} ms exceeds {:.1} ms",
-                        rtt.p99_ms, self.cfg.max_rtt_ms
-                    ))
+                    Some(format!("RTT p99 {:.1} ms exceeds {:.1} ms", rtt.p99_ms, self.cfg.max_rtt_ms))
                 } else {
                     None
                 }
@@ -95,10 +79,7 @@ pub struct Fade {
 
 impl Default for Fade {
     fn default() -> Self {
-        Self {
-            gain: 1.0,
-            healthy_for_s: f64::INFINITY,
-        }
+        Self { gain: 1.0, healthy_for_s: f64::INFINITY }
     }
 }
 
@@ -134,10 +115,7 @@ mod tests {
         let mut prev = f.gain();
         for _ in 0..150 {
             let g = f.step(false, 0.001, &cfg);
-            assert!(
-                prev - g <= 0.001 / cfg.fade_out_s + 1e-12,
-                "a ramp, not a step"
-            );
+            assert!(prev - g <= 0.001 / cfg.fade_out_s + 1e-12, "a ramp, not a step");
             prev = g;
         }
         assert!((f.gain() - 0.5).abs() < 1e-9);

@@ -135,9 +135,7 @@ impl OperatorMapping {
     /// Clamps a follower-frame point into the box.
     #[must_use]
     pub fn clamp(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        Vector3::from_fn(|i, _| {
-            p[i].clamp(self.cfg.workspace_min_m[i], self.cfg.workspace_max_m[i])
-        })
+        Vector3::from_fn(|i, _| p[i].clamp(self.cfg.workspace_min_m[i], self.cfg.workspace_max_m[i]))
     }
 
     /// One step: the leader's pose and whether the clutch button is pressed.
@@ -146,11 +144,7 @@ impl OperatorMapping {
             self.clutching = true;
             let pose = self.last_target.unwrap_or_else(|| self.clamped(leader).0);
             self.last_target = Some(pose);
-            return Target {
-                pose,
-                clamped: false,
-                clutching: true,
-            };
+            return Target { pose, clamped: false, clutching: true };
         }
         if self.clutching {
             // Re-anchor: the target continues from where it was held.
@@ -163,21 +157,14 @@ impl OperatorMapping {
         }
         let (pose, clamped) = self.clamped(leader);
         self.last_target = Some(pose);
-        Target {
-            pose,
-            clamped,
-            clutching: false,
-        }
+        Target { pose, clamped, clutching: false }
     }
 
     fn clamped(&self, leader: &Isometry3<f64>) -> (Isometry3<f64>, bool) {
         let raw = self.raw_target(leader);
         let p = self.clamp(&raw.translation.vector);
         let clamped = (p - raw.translation.vector).norm() > 0.0;
-        (
-            Isometry3::from_parts(Translation3::from(p), raw.rotation),
-            clamped,
-        )
+        (Isometry3::from_parts(Translation3::from(p), raw.rotation), clamped)
     }
 
     /// How far the leader is past the box, in the leader's frame (m): the vector from the
@@ -198,10 +185,7 @@ impl OperatorMapping {
     /// Whether a follower-frame point is inside the box (inclusive).
     #[must_use]
     pub fn inside(&self, p: &Point3<f64>) -> bool {
-        (0..3).all(|i| {
-            p[i] >= self.cfg.workspace_min_m[i] - 1e-12
-                && p[i] <= self.cfg.workspace_max_m[i] + 1e-12
-        })
+        (0..3).all(|i| p[i] >= self.cfg.workspace_min_m[i] - 1e-12 && p[i] <= self.cfg.workspace_max_m[i] + 1e-12)
     }
 }
 
@@ -230,23 +214,14 @@ mod tests {
     #[test]
     fn clutch_holds_the_target_and_continues_without_a_jump() {
         let mut m = mapping(1.0, 0.0);
-        let a = m
-            .update(&Isometry3::translation(0.05, 0.0, 0.0), false)
-            .pose;
+        let a = m.update(&Isometry3::translation(0.05, 0.0, 0.0), false).pose;
         let held = m.update(&Isometry3::translation(-0.10, 0.0, 0.0), true);
         assert!(held.clutching);
         assert_eq!(held.pose, a);
-        let after = m
-            .update(&Isometry3::translation(-0.10, 0.0, 0.0), false)
-            .pose;
+        let after = m.update(&Isometry3::translation(-0.10, 0.0, 0.0), false).pose;
         assert!((after.translation.vector - a.translation.vector).norm() < 1e-12);
-        let moved = m
-            .update(&Isometry3::translation(-0.08, 0.0, 0.0), false)
-            .pose;
-        assert!(
-            (moved.translation.vector - a.translation.vector - Vector3::new(0.02, 0.0, 0.0)).norm()
-                < 1e-12
-        );
+        let moved = m.update(&Isometry3::translation(-0.08, 0.0, 0.0), false).pose;
+        assert!((moved.translation.vector - a.translation.vector - Vector3::new(0.02, 0.0, 0.0)).norm() < 1e-12);
     }
 
     #[test]
@@ -254,14 +229,9 @@ mod tests {
         let mut m = mapping(1.5, 0.3);
         for i in 0..2000 {
             let s = i as f64 * 0.01;
-            let leader =
-                Isometry3::translation(0.6 * s.sin(), 0.7 * (1.3 * s).cos(), 0.5 * (0.7 * s).sin());
+            let leader = Isometry3::translation(0.6 * s.sin(), 0.7 * (1.3 * s).cos(), 0.5 * (0.7 * s).sin());
             let t = m.update(&leader, i % 300 < 20);
-            assert!(
-                m.inside(&t.pose.translation.vector.into()),
-                "{:?}",
-                t.pose.translation
-            );
+            assert!(m.inside(&t.pose.translation.vector.into()), "{:?}", t.pose.translation);
         }
     }
 
@@ -273,13 +243,7 @@ mod tests {
         // The leader position whose target is on the +x wall, then 2 cm (leader) past it.
         let wall = (max_x - home_x) / 2.0;
         let pen = m.leader_penetration(&Isometry3::translation(wall + 0.02, 0.0, 0.0));
-        assert!(
-            (pen - Vector3::new(0.02, 0.0, 0.0)).norm() < 1e-12,
-            "{pen:?}"
-        );
-        assert_eq!(
-            m.leader_penetration(&Isometry3::translation(wall - 0.01, 0.0, 0.0)),
-            Vector3::zeros()
-        );
+        assert!((pen - Vector3::new(0.02, 0.0, 0.0)).norm() < 1e-12, "{pen:?}");
+        assert_eq!(m.leader_penetration(&Isometry3::translation(wall - 0.01, 0.0, 0.0)), Vector3::zeros());
     }
 }

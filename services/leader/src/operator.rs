@@ -22,8 +22,8 @@ use teleop_msgs::{
 use tracing::{info, warn};
 
 use crate::{
-    calibration::GloveCalibration, config::OperatorConfig, link::LinkGuard,
-    mapping::OperatorMapping, shared::LeaderShared,
+    calibration::GloveCalibration, config::OperatorConfig, link::LinkGuard, mapping::OperatorMapping,
+    shared::LeaderShared,
 };
 
 pub const SERVICE: &str = "operator";
@@ -74,12 +74,7 @@ pub struct Mapper {
 impl Mapper {
     #[must_use]
     pub fn new(cfg: OperatorConfig, calibration: GloveCalibration) -> Self {
-        Self {
-            cfg,
-            calibration,
-            last_target: None,
-            last_angles: [0.0; 9],
-        }
+        Self { cfg, calibration, last_target: None, last_angles: [0.0; 9] }
     }
 
     /// Canonical glove angles (rad) from raw ones, through the operator's calibration.
@@ -90,10 +85,7 @@ impl Mapper {
         let mut out = [0.0; 9];
         for f in 0..3 {
             for j in 0..3 {
-                let (o, c) = (
-                    self.cfg.canonical_open_rad[f][j],
-                    self.cfg.canonical_fist_rad[f][j],
-                );
+                let (o, c) = (self.cfg.canonical_open_rad[f][j], self.cfg.canonical_fist_rad[f][j]);
                 out[f * 3 + j] = o + n[f][j] * (c - o);
             }
         }
@@ -108,20 +100,14 @@ impl Mapper {
         shared: &LeaderShared,
         finger_energy_in_j: [f64; 3],
     ) -> Decision {
-        let pose = state
-            .and_then(|s| s.pose.as_ref())
-            .map(convert::to_isometry);
+        let pose = state.and_then(|s| s.pose.as_ref()).map(convert::to_isometry);
         let mut arm_hold = match (state, &pose) {
             (None, _) => Some(HoldReason::NoDeviceState),
             (Some(_), None | Some(Err(_))) => Some(HoldReason::InvalidDeviceState),
-            (Some(s), Some(Ok(_)))
-                if s.emergency_stop || s.status == v1::DeviceStatus::EmergencyStop as i32 =>
-            {
+            (Some(s), Some(Ok(_))) if s.emergency_stop || s.status == v1::DeviceStatus::EmergencyStop as i32 => {
                 Some(HoldReason::EmergencyStop)
             }
-            (Some(s), Some(Ok(_))) if s.status != v1::DeviceStatus::Ok as i32 => {
-                Some(HoldReason::DeviceNotOk)
-            }
+            (Some(s), Some(Ok(_))) if s.status != v1::DeviceStatus::Ok as i32 => Some(HoldReason::DeviceNotOk),
             _ => None,
         };
         if arm_hold.is_none() && link_degraded {
@@ -140,11 +126,7 @@ impl Mapper {
         let dead_man = state.is_some_and(|s| s.dead_man);
         let arm_enable = arm_hold.is_none() && dead_man && !clutching;
         let target = self.last_target.unwrap_or_else(|| {
-            Isometry3::translation(
-                self.cfg.mapping.home_m[0],
-                self.cfg.mapping.home_m[1],
-                self.cfg.mapping.home_m[2],
-            )
+            Isometry3::translation(self.cfg.mapping.home_m[0], self.cfg.mapping.home_m[1], self.cfg.mapping.home_m[2])
         });
         let arm = v1::ArmCommand {
             header: None,
@@ -159,10 +141,8 @@ impl Mapper {
 
         let mut hand_hold = arm_hold;
         if let Some(s) = state {
-            let angles_ok =
-                s.glove_angles_rad.len() == 9 && s.glove_angles_rad.iter().all(|a| a.is_finite());
-            let fingers_ok =
-                s.glove_fingers_ok.len() == 3 && s.glove_fingers_ok.iter().all(|ok| *ok);
+            let angles_ok = s.glove_angles_rad.len() == 9 && s.glove_angles_rad.iter().all(|a| a.is_finite());
+            let fingers_ok = s.glove_fingers_ok.len() == 3 && s.glove_fingers_ok.iter().all(|ok| *ok);
             if hand_hold.is_none() && !(angles_ok && fingers_ok) {
                 hand_hold = Some(HoldReason::GloveFingerLost);
             }
@@ -178,12 +158,7 @@ impl Mapper {
             hold: hand_hold.is_some(),
             energy_j: finger_energy_in_j.to_vec(),
         };
-        Decision {
-            arm,
-            hand,
-            arm_hold,
-            hand_hold,
-        }
+        Decision { arm, hand, arm_hold, hand_hold }
     }
 }
 
@@ -202,11 +177,7 @@ impl std::fmt::Debug for OperatorService {
 impl OperatorService {
     #[must_use]
     pub fn new(cfg: OperatorConfig, shared: LeaderShared, monitor: Option<MonitorHandle>) -> Self {
-        Self {
-            cfg,
-            shared,
-            monitor,
-        }
+        Self { cfg, shared, monitor }
     }
 
     async fn run_inner(self, bus: Bus, shutdown: Shutdown) -> Result<(), ServiceError> {
@@ -222,17 +193,13 @@ impl OperatorService {
             }
         };
         let calibrated = calibration.is_some();
-        let mut mapper = Mapper::new(
-            cfg.clone(),
-            calibration.unwrap_or_else(|| GloveCalibration::identity(&cfg.operator)),
-        );
+        let mut mapper =
+            Mapper::new(cfg.clone(), calibration.unwrap_or_else(|| GloveCalibration::identity(&cfg.operator)));
         let _presence = bus.declare_presence(SERVICE).await?;
         let arm_pub = bus.publisher(&keys::ARM_COMMAND, SERVICE).await?;
         let hand_pub = bus.publisher(&keys::HAND_COMMAND, SERVICE).await?;
         let mut health = HealthReporter::new(&bus, SERVICE).await?;
-        let states = bus
-            .subscriber(&keys::HAPTIC_DEVICE_STATE, SubscribeOptions::latest())
-            .await?;
+        let states = bus.subscriber(&keys::HAPTIC_DEVICE_STATE, SubscribeOptions::latest()).await?;
         let mut guard = LinkGuard::new(self.monitor.clone(), cfg.link.clone());
         let period = Duration::from_secs_f64(1.0 / cfg.rate_hz.clamp(1.0, 2000.0));
         let mut tick = tokio::time::interval(period);
@@ -318,11 +285,7 @@ mod tests {
             buttons: 0,
             powered: true,
             glove_angles_rad: vec![0.1; 9],
-            status: if ok {
-                v1::DeviceStatus::Ok as i32
-            } else {
-                v1::DeviceStatus::Fault as i32
-            },
+            status: if ok { v1::DeviceStatus::Ok as i32 } else { v1::DeviceStatus::Fault as i32 },
             detail: String::new(),
             glove_fingers_ok: vec![true; 3],
             rendered_finger_forces_n: vec![0.0; 3],
@@ -332,8 +295,7 @@ mod tests {
 
     fn mapper() -> (Mapper, LeaderShared) {
         let cfg = OperatorConfig::default();
-        let shared =
-            LeaderShared::new(OperatorMapping::new(MappingConfig::default()).expect("valid"));
+        let shared = LeaderShared::new(OperatorMapping::new(MappingConfig::default()).expect("valid"));
         (Mapper::new(cfg, GloveCalibration::identity("t")), shared)
     }
 
@@ -352,36 +314,16 @@ mod tests {
         assert!(!d.arm.enable && d.arm.hold && d.arm_hold == Some(HoldReason::NoDeviceState));
         let mut s = state(true);
         s.pose = Some(v1::Pose {
-            position_m: Some(v1::Vector3 {
-                x: f64::NAN,
-                y: 0.0,
-                z: 0.0,
-            }),
-            orientation: Some(v1::Quaternion {
-                x: 0.0,
-                y: 0.0,
-                z: 0.0,
-                w: 1.0,
-            }),
+            position_m: Some(v1::Vector3 { x: f64::NAN, y: 0.0, z: 0.0 }),
+            orientation: Some(v1::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
         });
         let d = m.decide(Some(&s), false, &shared, [0.0; 3]);
         assert_eq!(d.arm_hold, Some(HoldReason::InvalidDeviceState));
         let mut s = state(true);
         s.emergency_stop = true;
-        assert_eq!(
-            m.decide(Some(&s), false, &shared, [0.0; 3]).arm_hold,
-            Some(HoldReason::EmergencyStop)
-        );
-        assert_eq!(
-            m.decide(Some(&state(false)), false, &shared, [0.0; 3])
-                .arm_hold,
-            Some(HoldReason::DeviceNotOk)
-        );
-        assert_eq!(
-            m.decide(Some(&state(true)), true, &shared, [0.0; 3])
-                .arm_hold,
-            Some(HoldReason::LinkDegraded)
-        );
+        assert_eq!(m.decide(Some(&s), false, &shared, [0.0; 3]).arm_hold, Some(HoldReason::EmergencyStop));
+        assert_eq!(m.decide(Some(&state(false)), false, &shared, [0.0; 3]).arm_hold, Some(HoldReason::DeviceNotOk));
+        assert_eq!(m.decide(Some(&state(true)), true, &shared, [0.0; 3]).arm_hold, Some(HoldReason::LinkDegraded));
         let mut s = state(true);
         s.glove_fingers_ok[2] = false;
         let d = m.decide(Some(&s), false, &shared, [0.0; 3]);

@@ -132,11 +132,7 @@ impl Default for VelocityPort {
 impl VelocityPort {
     #[must_use]
     pub fn new() -> Self {
-        Self {
-            energy: PortEnergy::default(),
-            remote: RemoteEnergy::default(),
-            dissipated_j: 0.0,
-        }
+        Self { energy: PortEnergy::default(), remote: RemoteEnergy::default(), dissipated_j: 0.0 }
     }
 
     #[must_use]

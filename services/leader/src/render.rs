@@ -61,12 +61,7 @@ pub struct FingerChannel {
 impl FingerChannel {
     #[must_use]
     pub fn new(cfg: &FingerRenderConfig) -> Self {
-        Self {
-            filtered_n: 0.0,
-            port: ForcePort::new(cfg.max_damping_n_s_m),
-            last_pitch: None,
-            velocity_m_s: 0.0,
-        }
+        Self { filtered_n: 0.0, port: ForcePort::new(cfg.max_damping_n_s_m), last_pitch: None, velocity_m_s: 0.0 }
     }
 
     /// Closing speed of the fingertip (m/s), from the finger pitch sampled every `dt_s`.
@@ -85,11 +80,7 @@ impl FingerChannel {
     /// One step: the fingertip force wanted (N, ≥ 0), the fade gain, `dt_s`; returns the force
     /// to render.
     pub fn step(&mut self, wanted_n: f64, fade: f64, dt_s: f64, cfg: &FingerRenderConfig) -> f64 {
-        let target = if wanted_n.is_finite() {
-            (cfg.gain * wanted_n).clamp(0.0, cfg.limit_n)
-        } else {
-            0.0
-        };
+        let target = if wanted_n.is_finite() { (cfg.gain * wanted_n).clamp(0.0, cfg.limit_n) } else { 0.0 };
         let mut next = if cfg.lowpass_hz > 0.0 {
             let tau = 1.0 / (std::f64::consts::TAU * cfg.lowpass_hz);
             self.filtered_n + dt_s / (tau + dt_s) * (target - self.filtered_n)
@@ -102,11 +93,7 @@ impl FingerChannel {
         }
         self.filtered_n = next;
         let faded = next * fade.clamp(0.0, 1.0);
-        let v = if self.velocity_m_s.abs() < cfg.velocity_deadband_m_s {
-            0.0
-        } else {
-            self.velocity_m_s
-        };
+        let v = if self.velocity_m_s.abs() < cfg.velocity_deadband_m_s { 0.0 } else { self.velocity_m_s };
         if cfg.passivity {
             self.port.filter(faded, v, dt_s)
         } else {
@@ -143,31 +130,21 @@ impl Default for ArmRenderConfig {
 /// `velocity_m_s`: a spring along the penetration, and a damper on the speed into the wall
 /// (never pulling the handle into it).
 #[must_use]
-pub fn fixture_force(
-    penetration_m: &Vector3<f64>,
-    velocity_m_s: &Vector3<f64>,
-    cfg: &ArmRenderConfig,
-) -> Vector3<f64> {
+pub fn fixture_force(penetration_m: &Vector3<f64>, velocity_m_s: &Vector3<f64>, cfg: &ArmRenderConfig) -> Vector3<f64> {
     let depth = penetration_m.norm();
     if depth <= 0.0 || !depth.is_finite() {
         return Vector3::zeros();
     }
     let n = penetration_m / depth;
     let speed_in = velocity_m_s.dot(&n);
-    let magnitude =
-        (cfg.fixture_stiffness_n_m * depth + cfg.fixture_damping_n_s_m * speed_in).max(0.0);
+    let magnitude = (cfg.fixture_stiffness_n_m * depth + cfg.fixture_damping_n_s_m * speed_in).max(0.0);
     -n * magnitude
 }
 
 /// The Virtuose's wrench: fixture plus weight compensation.
 #[must_use]
-pub fn arm_wrench(
-    penetration_m: &Vector3<f64>,
-    velocity_m_s: &Vector3<f64>,
-    cfg: &ArmRenderConfig,
-) -> [f64; 6] {
-    let f =
-        fixture_force(penetration_m, velocity_m_s, cfg) + Vector3::from(cfg.weight_compensation_n);
+pub fn arm_wrench(penetration_m: &Vector3<f64>, velocity_m_s: &Vector3<f64>, cfg: &ArmRenderConfig) -> [f64; 6] {
+    let f = fixture_force(penetration_m, velocity_m_s, cfg) + Vector3::from(cfg.weight_compensation_n);
     let t = cfg.weight_compensation_nm;
     [f.x, f.y, f.z, t[0], t[1], t[2]]
 }
@@ -181,24 +158,14 @@ mod tests {
         let cfg = ArmRenderConfig::default();
         let f = fixture_force(&Vector3::new(0.02, 0.0, 0.0), &Vector3::zeros(), &cfg);
         assert!((f - Vector3::new(-8.0, 0.0, 0.0)).norm() < 1e-12);
-        let f = fixture_force(
-            &Vector3::new(0.001, 0.0, 0.0),
-            &Vector3::new(-1.0, 0.0, 0.0),
-            &cfg,
-        );
+        let f = fixture_force(&Vector3::new(0.001, 0.0, 0.0), &Vector3::new(-1.0, 0.0, 0.0), &cfg);
         assert_eq!(f, Vector3::zeros(), "fast retreat: no attraction");
-        assert_eq!(
-            fixture_force(&Vector3::zeros(), &Vector3::new(1.0, 0.0, 0.0), &cfg),
-            Vector3::zeros()
-        );
+        assert_eq!(fixture_force(&Vector3::zeros(), &Vector3::new(1.0, 0.0, 0.0), &cfg), Vector3::zeros());
     }
 
     #[test]
     fn finger_pipeline_filters_clamps_and_fades() {
-        let cfg = FingerRenderConfig {
-            passivity: false,
-            ..FingerRenderConfig::default()
-        };
+        let cfg = FingerRenderConfig { passivity: false, ..FingerRenderConfig::default() };
         let mut ch = FingerChannel::new(&cfg);
         let first = ch.step(50.0, 1.0, 0.001, &cfg);
         assert!(first <= 0.4 + 1e-12, "rate limited: {first}");

@@ -24,11 +24,7 @@ impl LeaderShared {
     #[must_use]
     pub fn new(mapping: OperatorMapping) -> Self {
         Self {
-            inner: Arc::new(Mutex::new(Inner {
-                mapping,
-                finger_energy_in_j: [0.0; 3],
-                finger_energy_out_j: [0.0; 3],
-            })),
+            inner: Arc::new(Mutex::new(Inner { mapping, finger_energy_in_j: [0.0; 3], finger_energy_out_j: [0.0; 3] })),
         }
     }
 

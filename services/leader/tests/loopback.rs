@@ -6,8 +6,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Vector3};
 use teleop_bus::{
-    Bus, BusConfig, Publisher, Service, Shutdown, Site, SubscribeOptions, Subscriber,
-    free_loopback_port, keys,
+    Bus, BusConfig, Publisher, Service, Shutdown, Site, SubscribeOptions, Subscriber, free_loopback_port, keys,
     monitor::{LatencyMonitor, MonitorConfig, MonitorHandle},
 };
 use teleop_leader::{HapticsConfig, OperatorConfig, mapping::MappingConfig};
@@ -31,22 +30,13 @@ struct Site2 {
 }
 
 fn fast_monitor() -> MonitorConfig {
-    MonitorConfig {
-        ping_period_ms: 20,
-        stats_period_ms: 100,
-        silence_bound_ms: 300.0,
-        ..MonitorConfig::default()
-    }
+    MonitorConfig { ping_period_ms: 20, stats_period_ms: 100, silence_bound_ms: 300.0, ..MonitorConfig::default() }
 }
 
 async fn start(haptics: HapticsConfig) -> Site2 {
     let port = free_loopback_port().expect("port");
-    let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port))
-        .await
-        .expect("follower bus");
-    let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port))
-        .await
-        .expect("leader bus");
+    let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await.expect("follower bus");
+    let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await.expect("leader bus");
     let shutdown = Shutdown::new();
     let follower_monitor = shutdown.child();
     let lm = LatencyMonitor::new(Site::Leader, fast_monitor());
@@ -54,41 +44,20 @@ async fn start(haptics: HapticsConfig) -> Site2 {
     let mut tasks = Vec::new();
     tasks.push(tokio::spawn(lm.run(leader.clone(), shutdown.clone())));
     tasks.push(tokio::spawn(
-        LatencyMonitor::new(Site::Follower, fast_monitor())
-            .run(follower.clone(), follower_monitor.clone()),
+        LatencyMonitor::new(Site::Follower, fast_monitor()).run(follower.clone(), follower_monitor.clone()),
     ));
-    let devices_cfg = DevicesConfig {
-        sim: SimConfig {
-            position_noise_m: 0.0,
-            ..SimConfig::default()
-        },
-        ..DevicesConfig::default()
-    };
+    let devices_cfg =
+        DevicesConfig { sim: SimConfig { position_noise_m: 0.0, ..SimConfig::default() }, ..DevicesConfig::default() };
     let (devices, sim) = DevicesService::simulated(devices_cfg);
     sim.set_dead_man(true);
-    let operator_cfg = OperatorConfig {
-        mapping: MappingConfig::default(),
-        ..OperatorConfig::default()
-    };
+    let operator_cfg = OperatorConfig { mapping: MappingConfig::default(), ..OperatorConfig::default() };
     let (operator, haptics) =
         teleop_leader::leader_services(operator_cfg, haptics, Some(handle.clone())).expect("valid");
     tasks.push(tokio::spawn(devices.run(leader.clone(), shutdown.clone())));
     tasks.push(tokio::spawn(operator.run(leader.clone(), shutdown.clone())));
     tasks.push(tokio::spawn(haptics.run(leader.clone(), shutdown.clone())));
-    let forces = follower
-        .publisher(&keys::FINGER_FORCES, "tactile")
-        .await
-        .expect("publisher");
-    Site2 {
-        leader,
-        follower,
-        shutdown,
-        follower_monitor,
-        sim,
-        handle,
-        forces,
-        tasks,
-    }
+    let forces = follower.publisher(&keys::FINGER_FORCES, "tactile").await.expect("publisher");
+    Site2 { leader, follower, shutdown, follower_monitor, sim, handle, forces, tasks }
 }
 
 impl Site2 {
@@ -127,11 +96,7 @@ impl Site2 {
 }
 
 /// Waits until `f` holds on fresh messages of `sub`.
-async fn until<M: teleop_msgs::Stamped>(
-    sub: &Subscriber<M>,
-    what: &str,
-    mut f: impl FnMut(&M) -> bool,
-) -> M {
+async fn until<M: teleop_msgs::Stamped>(sub: &Subscriber<M>, what: &str, mut f: impl FnMut(&M) -> bool) -> M {
     let deadline = Instant::now() + WAIT;
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
@@ -163,11 +128,7 @@ async fn follow(haptics: HapticsConfig, follower_energy_j: Vec<f64>) {
     site.wait_link_healthy().await;
     // Hold the fingers still: fingertip forces must arrive at the glove as they are.
     site.sim.set_glove_angles([[0.0, 0.6, 0.4]; 3]);
-    for forces in [
-        [2.0, 3.0, 0.0, 1.0],
-        [0.5, 0.0, 4.0, 6.0],
-        [0.0, 0.0, 0.0, 0.0],
-    ] {
+    for forces in [[2.0, 3.0, 0.0, 1.0], [0.5, 0.0, 4.0, 6.0], [0.0, 0.0, 0.0, 0.0]] {
         // Glove order: thumb ← thumb (3), index ← index (0), middle ← middle (1).
         let want = [forces[3], forces[0], forces[1]];
         let deadline = Instant::now() + WAIT;
@@ -175,11 +136,7 @@ async fn follow(haptics: HapticsConfig, follower_energy_j: Vec<f64>) {
         loop {
             site.publish_forces(forces, &follower_energy_j).await;
             let got = site.sim.snapshot().rendered_finger_forces_n;
-            if got
-                .iter()
-                .zip(want)
-                .all(|(g, w)| (g - w).abs() <= 0.05 * w.max(1.0))
-            {
+            if got.iter().zip(want).all(|(g, w)| (g - w).abs() <= 0.05 * w.max(1.0)) {
                 good += 1;
                 if good > 50 {
                     break;
@@ -187,10 +144,7 @@ async fn follow(haptics: HapticsConfig, follower_energy_j: Vec<f64>) {
             } else {
                 good = 0;
             }
-            assert!(
-                Instant::now() < deadline,
-                "glove forces {got:?} never followed {want:?}"
-            );
+            assert!(Instant::now() < deadline, "glove forces {got:?} never followed {want:?}");
             tokio::time::sleep(Duration::from_millis(2)).await;
         }
     }
@@ -216,40 +170,20 @@ async fn the_fixture_pushes_back_and_the_target_never_leaves_the_box() {
     let site = start(haptics).await;
     site.wait_link_healthy().await;
     let cfg = MappingConfig::default();
-    let arm = site
-        .leader
-        .subscriber(&keys::ARM_COMMAND, SubscribeOptions::default().queue(4096))
-        .await
-        .expect("sub");
-    let states = site
-        .leader
-        .subscriber(&keys::HAPTIC_DEVICE_STATE, SubscribeOptions::latest())
-        .await
-        .expect("sub");
+    let arm = site.leader.subscriber(&keys::ARM_COMMAND, SubscribeOptions::default().queue(4096)).await.expect("sub");
+    let states = site.leader.subscriber(&keys::HAPTIC_DEVICE_STATE, SubscribeOptions::latest()).await.expect("sub");
     // The +x wall in leader coordinates (scale 1, no rotation): max_x − home_x.
     let wall = cfg.workspace_max_m[0] - cfg.home_m[0];
     // The operator pushes the hand well past the wall; the handle settles where the grip and
     // the wall balance.
-    site.sim
-        .set_hand_pose(&Isometry3::translation(wall + 0.05, 0.0, -weight.z / 300.0));
+    site.sim.set_hand_pose(&Isometry3::translation(wall + 0.05, 0.0, -weight.z / 300.0));
     let mut checked = 0;
     let deadline = Instant::now() + WAIT;
     loop {
         let s = until(&states, "device state", |_| true).await;
-        let p = convert::to_isometry(s.pose.as_ref().expect("pose"))
-            .expect("valid")
-            .translation
-            .vector;
-        let w = s
-            .rendered_wrench
-            .as_ref()
-            .and_then(|w| w.force_n.as_ref())
-            .expect("wrench");
-        let v = s
-            .velocity
-            .as_ref()
-            .and_then(|t| t.linear_m_s.as_ref())
-            .expect("velocity");
+        let p = convert::to_isometry(s.pose.as_ref().expect("pose")).expect("valid").translation.vector;
+        let w = s.rendered_wrench.as_ref().and_then(|w| w.force_n.as_ref()).expect("wrench");
+        let v = s.velocity.as_ref().and_then(|t| t.linear_m_s.as_ref()).expect("velocity");
         let penetration = p.x - wall;
         let settled = v.x.abs() < 1e-3 && penetration > 0.015;
         if settled {
@@ -264,49 +198,26 @@ async fn the_fixture_pushes_back_and_the_target_never_leaves_the_box() {
                 break;
             }
         }
-        assert!(
-            Instant::now() < deadline,
-            "the handle never settled past the wall (at {p:?})"
-        );
+        assert!(Instant::now() < deadline, "the handle never settled past the wall (at {p:?})");
     }
     // Push to exactly 2 cm: the hand where grip and wall balance at 2 cm.
     let f_wall = k * 0.02;
-    site.sim.set_hand_pose(&Isometry3::translation(
-        wall + 0.02 + f_wall / 300.0,
-        0.0,
-        -weight.z / 300.0,
-    ));
+    site.sim.set_hand_pose(&Isometry3::translation(wall + 0.02 + f_wall / 300.0, 0.0, -weight.z / 300.0));
     let s = until(&states, "handle settled 2 cm past the wall", |s| {
-        let p = convert::to_isometry(s.pose.as_ref().expect("pose"))
-            .expect("valid")
-            .translation
-            .vector;
-        let v = s
-            .velocity
-            .as_ref()
-            .and_then(|t| t.linear_m_s.as_ref())
-            .map_or(1.0, |v| v.x.abs());
+        let p = convert::to_isometry(s.pose.as_ref().expect("pose")).expect("valid").translation.vector;
+        let v = s.velocity.as_ref().and_then(|t| t.linear_m_s.as_ref()).map_or(1.0, |v| v.x.abs());
         (p.x - wall - 0.02).abs() < 1e-3 && v < 1e-3
     })
     .await;
-    let p = convert::to_isometry(s.pose.as_ref().expect("pose"))
-        .expect("valid")
-        .translation
-        .vector;
+    let p = convert::to_isometry(s.pose.as_ref().expect("pose")).expect("valid").translation.vector;
     let fx = s.rendered_wrench.and_then(|w| w.force_n).expect("force").x;
     let penetration = p.x - wall;
-    assert!(
-        (fx + k * penetration).abs() <= 0.05 * k * penetration,
-        "{fx} N at {penetration} m"
-    );
+    assert!((fx + k * penetration).abs() <= 0.05 * k * penetration, "{fx} N at {penetration} m");
 
     // Every target the follower was sent is inside the box.
     let mut n = 0;
     while let Some(cmd) = arm.try_recv() {
-        let t = convert::to_isometry(cmd.target_pose.as_ref().expect("target"))
-            .expect("valid")
-            .translation
-            .vector;
+        let t = convert::to_isometry(cmd.target_pose.as_ref().expect("target")).expect("valid").translation.vector;
         for i in 0..3 {
             assert!(
                 t[i] >= cfg.workspace_min_m[i] - 1e-9 && t[i] <= cfg.workspace_max_m[i] + 1e-9,
@@ -323,21 +234,10 @@ async fn the_fixture_pushes_back_and_the_target_never_leaves_the_box() {
 async fn bad_input_zeroes_the_force_holds_the_follower_and_is_reported() {
     let site = start(no_passivity()).await;
     site.wait_link_healthy().await;
-    let arm = site
-        .leader
-        .subscriber(&keys::ARM_COMMAND, SubscribeOptions::latest())
-        .await
-        .expect("sub");
-    let hand = site
-        .leader
-        .subscriber(&keys::HAND_COMMAND, SubscribeOptions::latest())
-        .await
-        .expect("sub");
-    let events = site
-        .leader
-        .subscriber(&keys::HAPTIC_EVENTS, SubscribeOptions::default().queue(256))
-        .await
-        .expect("sub");
+    let arm = site.leader.subscriber(&keys::ARM_COMMAND, SubscribeOptions::latest()).await.expect("sub");
+    let hand = site.leader.subscriber(&keys::HAND_COMMAND, SubscribeOptions::latest()).await.expect("sub");
+    let events =
+        site.leader.subscriber(&keys::HAPTIC_EVENTS, SubscribeOptions::default().queue(256)).await.expect("sub");
     site.sim.set_glove_angles([[0.0, 0.5, 0.3]; 3]);
     until(&arm, "enabled by the dead-man", |c| c.enable && !c.hold).await;
     let feed = |forces| site.publish_forces(forces, &[]);
@@ -347,45 +247,24 @@ async fn bad_input_zeroes_the_force_holds_the_follower_and_is_reported() {
 
     // NaN readings.
     site.sim.set_arm_fault(ArmFault::NanReading);
-    let e = until(
-        &events,
-        "invalid reading reported",
-        kind(v1::HapticEventKind::InvalidReading),
-    )
-    .await;
+    let e = until(&events, "invalid reading reported", kind(v1::HapticEventKind::InvalidReading)).await;
     assert!(e.detail.contains("not finite"), "{}", e.detail);
     until(&arm, "follower held on NaN", |c| c.hold && !c.enable).await;
-    wait_sim("zero wrench on NaN", || {
-        site.sim.snapshot().rendered_wrench == [0.0; 6]
-    })
-    .await;
+    wait_sim("zero wrench on NaN", || site.sim.snapshot().rendered_wrench == [0.0; 6]).await;
     site.sim.set_arm_fault(ArmFault::None);
     until(&arm, "released", |c| c.enable && !c.hold).await;
 
     // Out-of-range readings.
     site.sim.set_arm_fault(ArmFault::OutOfRange);
-    until(
-        &events,
-        "out of range reported",
-        kind(v1::HapticEventKind::InvalidReading),
-    )
-    .await;
+    until(&events, "out of range reported", kind(v1::HapticEventKind::InvalidReading)).await;
     until(&arm, "follower held out of range", |c| c.hold && !c.enable).await;
-    wait_sim("zero wrench out of range", || {
-        site.sim.snapshot().rendered_wrench == [0.0; 6]
-    })
-    .await;
+    wait_sim("zero wrench out of range", || site.sim.snapshot().rendered_wrench == [0.0; 6]).await;
     site.sim.set_arm_fault(ArmFault::None);
     until(&arm, "released", |c| c.enable && !c.hold).await;
 
     // Emergency stop.
     site.sim.set_emergency_stop(true);
-    until(
-        &events,
-        "emergency stop reported",
-        kind(v1::HapticEventKind::EmergencyStop),
-    )
-    .await;
+    until(&events, "emergency stop reported", kind(v1::HapticEventKind::EmergencyStop)).await;
     until(&arm, "follower held on e-stop", |c| c.hold && !c.enable).await;
     until(&hand, "hand held on e-stop", |c| c.hold && !c.enable).await;
     wait_sim("zero force on e-stop", || {
@@ -394,12 +273,7 @@ async fn bad_input_zeroes_the_force_holds_the_follower_and_is_reported() {
     })
     .await;
     site.sim.set_emergency_stop(false);
-    until(
-        &events,
-        "e-stop cleared",
-        kind(v1::HapticEventKind::EmergencyStopCleared),
-    )
-    .await;
+    until(&events, "e-stop cleared", kind(v1::HapticEventKind::EmergencyStopCleared)).await;
     until(&arm, "released", |c| c.enable && !c.hold).await;
 
     // A glove finger stops answering: its force is zero, the hand is held, the arm is not.
@@ -410,12 +284,7 @@ async fn bad_input_zeroes_the_force_holds_the_follower_and_is_reported() {
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
     site.sim.set_finger_unresponsive(1, true);
-    let e = until(
-        &events,
-        "finger lost reported",
-        kind(v1::HapticEventKind::FingerLost),
-    )
-    .await;
+    let e = until(&events, "finger lost reported", kind(v1::HapticEventKind::FingerLost)).await;
     assert!(e.detail.contains("index"), "{}", e.detail);
     until(&hand, "hand held on a lost finger", |c| c.hold && !c.enable).await;
     let c = until(&arm, "arm still enabled", |_| true).await;
@@ -427,12 +296,7 @@ async fn bad_input_zeroes_the_force_holds_the_follower_and_is_reported() {
     })
     .await;
     site.sim.set_finger_unresponsive(1, false);
-    until(
-        &events,
-        "finger recovered",
-        kind(v1::HapticEventKind::FingerRecovered),
-    )
-    .await;
+    until(&events, "finger recovered", kind(v1::HapticEventKind::FingerRecovered)).await;
     until(&hand, "hand released", |c| c.enable && !c.hold).await;
     site.stop().await;
 }
@@ -453,16 +317,9 @@ fn feed_sync(site: &Site2) {
 async fn a_degraded_link_fades_feedback_out_and_holds_the_follower() {
     let site = start(no_passivity()).await;
     site.wait_link_healthy().await;
-    let arm = site
-        .leader
-        .subscriber(&keys::ARM_COMMAND, SubscribeOptions::latest())
-        .await
-        .expect("sub");
-    let events = site
-        .leader
-        .subscriber(&keys::HAPTIC_EVENTS, SubscribeOptions::default().queue(256))
-        .await
-        .expect("sub");
+    let arm = site.leader.subscriber(&keys::ARM_COMMAND, SubscribeOptions::latest()).await.expect("sub");
+    let events =
+        site.leader.subscriber(&keys::HAPTIC_EVENTS, SubscribeOptions::default().queue(256)).await.expect("sub");
     site.sim.set_glove_angles([[0.0, 0.5, 0.3]; 3]);
     until(&arm, "enabled", |c| c.enable && !c.hold).await;
     wait_sim("feedback rendered", || {
@@ -472,10 +329,7 @@ async fn a_degraded_link_fades_feedback_out_and_holds_the_follower() {
     .await;
     // The follower's monitor stops answering: the leader's monitor sees silence.
     site.follower_monitor.trigger();
-    let e = until(&events, "link degraded reported", |e| {
-        e.kind == v1::HapticEventKind::LinkDegraded as i32
-    })
-    .await;
+    let e = until(&events, "link degraded reported", |e| e.kind == v1::HapticEventKind::LinkDegraded as i32).await;
     assert!(e.detail.contains("hold"), "{}", e.detail);
     until(&arm, "follower told to hold", |c| c.hold && !c.enable).await;
     // Feedback fades: it decreases through intermediate values, then reaches zero.

@@ -40,8 +40,7 @@ impl Channel {
     /// Sends this step's packet and returns what arrives (the last received value is held).
     fn step(&mut self, value: f64, energy_j: f64) -> (f64, f64) {
         let lost = self.rng.random::<f64>() < LOSS;
-        self.queue
-            .push_back(if lost { None } else { Some((value, energy_j)) });
+        self.queue.push_back(if lost { None } else { Some((value, energy_j)) });
         if let Some(Some(p)) = self.queue.pop_front() {
             self.held = p;
         }
@@ -77,11 +76,7 @@ fn simulate(passivity: bool) -> Run {
     // passivity damper last), with the fingertip speed estimated from the finger pitch.
     // The finger is sampled every millisecond here (the glove: every other), so its speed
     // estimate needs only a light filter.
-    let cfg = FingerRenderConfig {
-        passivity,
-        velocity_filter_s: 0.001,
-        ..FingerRenderConfig::default()
-    };
+    let cfg = FingerRenderConfig { passivity, velocity_filter_s: 0.001, ..FingerRenderConfig::default() };
     let mut channel = FingerChannel::new(&cfg);
     let mut follower_port = VelocityPort::new();
     let (mut x_l, mut v_l) = (0.0f64, 0.0f64);
@@ -104,8 +99,7 @@ fn simulate(passivity: bool) -> Run {
         let x_h = hand_target * (t / 1.0).min(1.0);
 
         // ---- leader: force from the follower (delayed, lossy) → rendered force ----
-        let (force_rx, follower_energy) =
-            backward.step(contact_force, follower_port.energy.input_j);
+        let (force_rx, follower_energy) = backward.step(contact_force, follower_port.energy.input_j);
         channel.port.remote.update(follower_energy);
         let wanted = force_gain * force_rx.max(0.0);
         channel.observe_pitch(x_l / cfg.lever_m, DT, &cfg);
@@ -138,8 +132,7 @@ fn simulate(passivity: bool) -> Run {
         }
     }
     let p2p = |v: &[f64]| {
-        v.iter().copied().fold(f64::NEG_INFINITY, f64::max)
-            - v.iter().copied().fold(f64::INFINITY, f64::min)
+        v.iter().copied().fold(f64::NEG_INFINITY, f64::max) - v.iter().copied().fold(f64::INFINITY, f64::min)
     };
     run.tail_position_p2p_m = p2p(&tail_x);
     run.tail_force_p2p_n = p2p(&tail_f);
@@ -157,21 +150,9 @@ fn without_passivity_the_delayed_loop_gains_energy_and_chatters() {
         run.tail_position_p2p_m * 1e3,
         run.tail_force_p2p_n
     );
-    assert!(
-        run.min_observed_leader < -1e-3,
-        "the channel let out energy nobody put in: {}",
-        run.min_observed_leader
-    );
-    assert!(
-        run.min_observed_follower < -0.01,
-        "and at the follower: {}",
-        run.min_observed_follower
-    );
-    assert!(
-        run.tail_force_p2p_n > 5.0,
-        "sustained oscillation of the contact force: {}",
-        run.tail_force_p2p_n
-    );
+    assert!(run.min_observed_leader < -1e-3, "the channel let out energy nobody put in: {}", run.min_observed_leader);
+    assert!(run.min_observed_follower < -0.01, "and at the follower: {}", run.min_observed_follower);
+    assert!(run.tail_force_p2p_n > 5.0, "sustained oscillation of the contact force: {}", run.tail_force_p2p_n);
 }
 
 #[test]
@@ -185,29 +166,9 @@ fn with_passivity_observed_energy_stays_non_negative_and_the_contact_settles() {
         run.tail_force_p2p_n,
         run.mean_tail_force_n
     );
-    assert!(
-        run.min_observed_leader >= -1e-9,
-        "{}",
-        run.min_observed_leader
-    );
-    assert!(
-        run.min_observed_follower >= -1e-9,
-        "{}",
-        run.min_observed_follower
-    );
-    assert!(
-        run.tail_position_p2p_m < 0.5e-3,
-        "contact did not settle: {} m",
-        run.tail_position_p2p_m
-    );
-    assert!(
-        run.tail_force_p2p_n < 0.5,
-        "contact force did not settle: {} N",
-        run.tail_force_p2p_n
-    );
-    assert!(
-        run.mean_tail_force_n > 0.5,
-        "the fingertip still presses the object: {} N",
-        run.mean_tail_force_n
-    );
+    assert!(run.min_observed_leader >= -1e-9, "{}", run.min_observed_leader);
+    assert!(run.min_observed_follower >= -1e-9, "{}", run.min_observed_follower);
+    assert!(run.tail_position_p2p_m < 0.5e-3, "contact did not settle: {} m", run.tail_position_p2p_m);
+    assert!(run.tail_force_p2p_n < 0.5, "contact force did not settle: {} N", run.tail_force_p2p_n);
+    assert!(run.mean_tail_force_n > 0.5, "the fingertip still presses the object: {} N", run.mean_tail_force_n);
 }

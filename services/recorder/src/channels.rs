@@ -47,14 +47,7 @@ impl ChannelTable {
             if key.split('/').any(|segment| segment == PATTERN_SEGMENT) {
                 health.push((site, type_name, qos));
             } else {
-                exact.insert(
-                    key,
-                    StreamInfo {
-                        type_name,
-                        qos,
-                        site,
-                    },
-                );
+                exact.insert(key, StreamInfo { type_name, qos, site });
             }
         }
         Self { exact, health }
@@ -67,27 +60,20 @@ impl ChannelTable {
             return Some(info.clone());
         }
         let mut parts = key.split('/');
-        let (Some(root), Some(site), Some(service), Some(stream), None) = (
-            parts.next(),
-            parts.next(),
-            parts.next(),
-            parts.next(),
-            parts.next(),
-        ) else {
+        let (Some(root), Some(site), Some(service), Some(stream), None) =
+            (parts.next(), parts.next(), parts.next(), parts.next(), parts.next())
+        else {
             return None;
         };
         if root != keys::ROOT || stream != "health" || service.is_empty() {
             return None;
         }
         let site: Site = site.parse().ok()?;
-        self.health
-            .iter()
-            .find(|(s, _, _)| *s == site)
-            .map(|&(site, type_name, qos)| StreamInfo {
-                type_name,
-                qos,
-                site,
-            })
+        self.health.iter().find(|(s, _, _)| *s == site).map(|&(site, type_name, qos)| StreamInfo {
+            type_name,
+            qos,
+            site,
+        })
     }
 
     /// Every exact key of the catalogue (the health pattern excluded).
@@ -103,17 +89,13 @@ mod tests {
     #[test]
     fn catalogue_keys_and_health_pattern_resolve() {
         let table = ChannelTable::from_catalogue();
-        let arm = table
-            .lookup(&keys::ARM_STATE.key())
-            .expect("arm state is catalogued");
+        let arm = table.lookup(&keys::ARM_STATE.key()).expect("arm state is catalogued");
         assert_eq!(arm.type_name, "teleop.v1.ArmState");
         assert_eq!(arm.qos, Qos::State);
         assert_eq!(arm.site, Site::Follower);
         let mesh = table.lookup(&keys::SHAPE_MESH.key()).expect("mesh");
         assert_eq!(mesh.qos, Qos::Bulk);
-        let health = table
-            .lookup("teleop/leader/haptics/health")
-            .expect("health of any service");
+        let health = table.lookup("teleop/leader/haptics/health").expect("health of any service");
         assert_eq!(health.type_name, "teleop.v1.ServiceHealth");
         assert_eq!(health.site, Site::Leader);
         assert!(table.lookup("teleop/mars/haptics/health").is_none());
@@ -142,23 +124,17 @@ mod tests {
             #[prost(string, optional, tag = "1")]
             name: Option<String>,
         }
-        let set =
-            FileSet::decode(teleop_msgs::FILE_DESCRIPTOR_SET).expect("descriptor set decodes");
+        let set = FileSet::decode(teleop_msgs::FILE_DESCRIPTOR_SET).expect("descriptor set decodes");
         let names: Vec<String> = set
             .file
             .iter()
             .flat_map(|f| {
                 let package = f.package.clone().unwrap_or_default();
-                f.message_type
-                    .iter()
-                    .map(move |m| format!("{package}.{}", m.name.clone().unwrap_or_default()))
+                f.message_type.iter().map(move |m| format!("{package}.{}", m.name.clone().unwrap_or_default()))
             })
             .collect();
         for (key, type_name, _) in keys::catalogue() {
-            assert!(
-                names.iter().any(|n| n == type_name),
-                "{key}: {type_name} missing from the descriptor set"
-            );
+            assert!(names.iter().any(|n| n == type_name), "{key}: {type_name} missing from the descriptor set");
         }
     }
 }

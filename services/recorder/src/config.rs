@@ -68,16 +68,10 @@ impl RecorderConfig {
             )));
         }
         if self.chunk_size_bytes < 1024 {
-            return Err(RecorderError::Config(format!(
-                "chunk_size_bytes = {} (at least 1024)",
-                self.chunk_size_bytes
-            )));
+            return Err(RecorderError::Config(format!("chunk_size_bytes = {} (at least 1024)", self.chunk_size_bytes)));
         }
         if self.max_queue_bytes < 1 << 20 {
-            return Err(RecorderError::Config(format!(
-                "max_queue_bytes = {} (at least 1 MiB)",
-                self.max_queue_bytes
-            )));
+            return Err(RecorderError::Config(format!("max_queue_bytes = {} (at least 1 MiB)", self.max_queue_bytes)));
         }
         if self.key_expr.trim().is_empty() {
             return Err(RecorderError::Config("key_expr is empty".into()));
@@ -118,23 +112,11 @@ mod tests {
     #[test]
     fn defaults_are_valid_and_bad_values_named() {
         RecorderConfig::default().validate().expect("defaults");
-        let bad = RecorderConfig {
-            flush_interval_ms: 5000,
-            ..RecorderConfig::default()
-        };
-        assert!(
-            bad.validate()
-                .expect_err("too slow")
-                .to_string()
-                .contains("flush_interval_ms")
-        );
-        let cfg: RecorderConfig =
-            toml::from_str("out_dir = 'x'\ncompression = 'lz4'\n").expect("parses");
+        let bad = RecorderConfig { flush_interval_ms: 5000, ..RecorderConfig::default() };
+        assert!(bad.validate().expect_err("too slow").to_string().contains("flush_interval_ms"));
+        let cfg: RecorderConfig = toml::from_str("out_dir = 'x'\ncompression = 'lz4'\n").expect("parses");
         assert_eq!(cfg.compression, Compression::Lz4);
         assert_eq!(cfg.flush_interval_ms, 500);
-        assert!(
-            toml::from_str::<RecorderConfig>("flush_every = 3\n").is_err(),
-            "unknown keys are errors"
-        );
+        assert!(toml::from_str::<RecorderConfig>("flush_every = 3\n").is_err(), "unknown keys are errors");
     }
 }

@@ -22,10 +22,7 @@ pub enum RecorderError {
     #[error(transparent)]
     Bus(#[from] BusError),
     #[error("zenoh {operation}: {reason}")]
-    Zenoh {
-        operation: &'static str,
-        reason: String,
-    },
+    Zenoh { operation: &'static str, reason: String },
     #[error("the recorder's writer thread {0}")]
     WriterThread(String),
     #[error("replay options: {0}")]
@@ -36,23 +33,14 @@ pub enum RecorderError {
 
 impl RecorderError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io {
-            path: path.into(),
-            source,
-        }
+        Self::Io { path: path.into(), source }
     }
 
     pub(crate) fn mcap(path: impl Into<PathBuf>, source: mcap::McapError) -> Self {
-        Self::Mcap {
-            path: path.into(),
-            source,
-        }
+        Self::Mcap { path: path.into(), source }
     }
 
     pub(crate) fn zenoh(operation: &'static str, err: impl std::fmt::Display) -> Self {
-        Self::Zenoh {
-            operation,
-            reason: err.to_string(),
-        }
+        Self::Zenoh { operation, reason: err.to_string() }
     }
 }

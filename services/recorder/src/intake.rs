@@ -72,11 +72,7 @@ impl Intake {
             self.count_drop(key.as_str());
             return;
         }
-        let sample = Sample {
-            key: key.clone().into_owned(),
-            payload: payload.clone(),
-            log_time_ns,
-        };
+        let sample = Sample { key: key.clone().into_owned(), payload: payload.clone(), log_time_ns };
         if self.tx.send(Item::Sample(sample)).is_err() {
             // The writer is gone (stopping, or failed): nothing can be recorded any more.
             self.queued_bytes.fetch_sub(len, Ordering::AcqRel);
@@ -112,10 +108,7 @@ impl Intake {
     /// Messages dropped at the intake, per key.
     #[must_use]
     pub fn dropped(&self) -> BTreeMap<String, u64> {
-        self.dropped
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone()
+        self.dropped.lock().unwrap_or_else(|p| p.into_inner()).clone()
     }
 }
 
@@ -142,10 +135,6 @@ mod tests {
         assert_eq!(got, 2);
         assert_eq!(intake.queued_bytes(), 0);
         intake.offer(&key, &small);
-        assert_eq!(
-            intake.dropped_total(),
-            1,
-            "room again once the writer caught up"
-        );
+        assert_eq!(intake.dropped_total(), 1, "room again once the writer caught up");
     }
 }

@@ -8,20 +8,10 @@ use std::path::{Path, PathBuf};
 pub fn sanitize(id: &str) -> String {
     let s: String = id
         .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
-                c
-            } else {
-                '_'
-            }
-        })
+        .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') { c } else { '_' })
         .take(120)
         .collect();
-    if s.chars().all(|c| c == '.') {
-        "trial".into()
-    } else {
-        s
-    }
+    if s.chars().all(|c| c == '.') { "trial".into() } else { s }
 }
 
 /// `YYYYMMDDTHHMMSSZ` of a UNIX time in ns (proleptic Gregorian, UTC).
@@ -31,12 +21,7 @@ pub fn utc_stamp(unix_ns: i64) -> String {
     let days = secs.div_euclid(86_400);
     let rem = secs.rem_euclid(86_400);
     let (y, m, d) = civil_from_days(days);
-    format!(
-        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
-        rem / 3600,
-        (rem % 3600) / 60,
-        rem % 60
-    )
+    format!("{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z", rem / 3600, (rem % 3600) / 60, rem % 60)
 }
 
 /// Days since 1970-01-01 → (year, month, day), after H. Hinnant's well-known derivation.
@@ -60,10 +45,7 @@ pub fn unique_path(dir: &Path, stem: &str) -> PathBuf {
     if !first.exists() {
         return first;
     }
-    (2..)
-        .map(|n| dir.join(format!("{stem}-{n}.mcap")))
-        .find(|p| !p.exists())
-        .unwrap_or(first)
+    (2..).map(|n| dir.join(format!("{stem}-{n}.mcap"))).find(|p| !p.exists()).unwrap_or(first)
 }
 
 #[cfg(test)]

@@ -33,11 +33,8 @@ pub fn for_each_message(
     mut on_message: impl FnMut(mcap::Message<'static>) -> ControlFlow<()>,
 ) -> Result<(u64, ReadEnd), RecorderError> {
     let file = File::open(path).map_err(|e| RecorderError::io(path, e))?;
-    let options = LinearReaderOptions::default()
-        .with_prevalidate_chunk_crcs(true)
-        .with_validate_data_section_crc(true);
-    let reader =
-        mcap::io::MessageReader::new_with_options(BufReader::with_capacity(1 << 20, file), options);
+    let options = LinearReaderOptions::default().with_prevalidate_chunk_crcs(true).with_validate_data_section_crc(true);
+    let reader = mcap::io::MessageReader::new_with_options(BufReader::with_capacity(1 << 20, file), options);
     let mut n = 0_u64;
     for item in reader {
         match item {
@@ -58,10 +55,7 @@ pub fn for_each_message(
 fn has_magic(path: &Path) -> bool {
     use std::io::Read as _;
     let mut head = [0_u8; 8];
-    File::open(path)
-        .and_then(|mut f| f.read_exact(&mut head))
-        .is_ok()
-        && head == mcap::MAGIC
+    File::open(path).and_then(|mut f| f.read_exact(&mut head)).is_ok() && head == mcap::MAGIC
 }
 
 /// Message counts per topic, and how the read ended.
@@ -89,20 +83,13 @@ pub struct Overview {
 /// records at its start, and for tests).
 pub fn overview(path: &Path) -> Result<Overview, RecorderError> {
     let bytes = std::fs::read(path).map_err(|e| RecorderError::io(path, e))?;
-    let reader = mcap::read::LinearReader::new_with_options(
-        &bytes,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .map_err(|e| RecorderError::mcap(path, e))?;
-    let mut out = Overview {
-        path: path.to_owned(),
-        ..Overview::default()
-    };
+    let reader = mcap::read::LinearReader::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .map_err(|e| RecorderError::mcap(path, e))?;
+    let mut out = Overview { path: path.to_owned(), ..Overview::default() };
     for record in reader {
         match record {
             Ok(mcap::records::Record::Attachment { header, data, .. }) => {
-                out.attachments
-                    .push((header.name, header.media_type, data.into_owned()));
+                out.attachments.push((header.name, header.media_type, data.into_owned()));
             }
             Ok(mcap::records::Record::Metadata(m)) => out.metadata.push((m.name, m.metadata)),
             Ok(mcap::records::Record::Footer(_)) => out.complete = true,

@@ -40,12 +40,7 @@ pub struct RecordingContext {
 impl RecordingContext {
     #[must_use]
     pub fn new(site: Site) -> Self {
-        Self {
-            site,
-            config: None,
-            urdf: None,
-            urdf_note: "not configured".into(),
-        }
+        Self { site, config: None, urdf: None, urdf_note: "not configured".into() }
     }
 
     #[must_use]
@@ -64,9 +59,7 @@ impl RecordingContext {
         };
         match std::fs::read(path) {
             Ok(bytes) => {
-                let name = path
-                    .file_name()
-                    .map_or_else(|| "robot.urdf".into(), |n| n.to_string_lossy().into_owned());
+                let name = path.file_name().map_or_else(|| "robot.urdf".into(), |n| n.to_string_lossy().into_owned());
                 self.urdf = Some((name, bytes));
             }
             Err(e) => {
@@ -102,14 +95,9 @@ impl std::fmt::Debug for Recorder {
 
 impl Recorder {
     /// Starts the writer thread, then subscribes on `bus`.
-    pub async fn start(
-        bus: &Bus,
-        config: RecorderConfig,
-        context: RecordingContext,
-    ) -> Result<Self, RecorderError> {
+    pub async fn start(bus: &Bus, config: RecorderConfig, context: RecordingContext) -> Result<Self, RecorderError> {
         config.validate()?;
-        std::fs::create_dir_all(&config.out_dir)
-            .map_err(|e| RecorderError::io(&config.out_dir, e))?;
+        std::fs::create_dir_all(&config.out_dir).map_err(|e| RecorderError::io(&config.out_dir, e))?;
         let (intake, rx) = Intake::new(config.max_queue_bytes);
         let report = Arc::new(Mutex::new(RecorderReport::default()));
         let key_expr = config.key_expr.clone();
@@ -125,22 +113,13 @@ impl Recorder {
             .callback(move |sample| offer.offer(sample.key_expr(), sample.payload()))
             .await
             .map_err(|e| RecorderError::zenoh("declare subscriber", e))?;
-        Ok(Self {
-            intake,
-            report,
-            thread: Some(thread),
-            subscriber: Some(subscriber),
-        })
+        Ok(Self { intake, report, thread: Some(thread), subscriber: Some(subscriber) })
     }
 
     /// Counts as of the last flush (at most `flush_interval_ms` old).
     #[must_use]
     pub fn snapshot(&self) -> RecorderReport {
-        let mut r = self
-            .report
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone();
+        let mut r = self.report.lock().unwrap_or_else(|p| p.into_inner()).clone();
         r.merge_drops(&self.intake.dropped());
         r
     }
@@ -161,9 +140,10 @@ impl Recorder {
     /// the final account.
     pub async fn stop(mut self) -> Result<RecorderReport, RecorderError> {
         if let Some(sub) = self.subscriber.take()
-            && let Err(e) = sub.undeclare().await {
-                warn!("undeclaring the recorder's subscriber: {e}");
-            }
+            && let Err(e) = sub.undeclare().await
+        {
+            warn!("undeclaring the recorder's subscriber: {e}");
+        }
         self.intake.stop();
         let thread = self.thread.take();
         let intake = Arc::clone(&self.intake);
@@ -260,9 +240,7 @@ impl WriterLoop {
 
     fn count(&mut self, key: &str) -> &mut StreamCount {
         if !self.report.streams.contains_key(key) {
-            self.report
-                .streams
-                .insert(key.to_owned(), StreamCount::default());
+            self.report.streams.insert(key.to_owned(), StreamCount::default());
         }
         self.report.streams.get_mut(key).expect("inserted above")
     }
@@ -280,23 +258,12 @@ impl WriterLoop {
         self.count(key).received += 1;
         let Some(info) = self.table.lookup(key) else {
             self.count(key).rejected += 1;
-            if self
-                .report
-                .streams
-                .get(key)
-                .is_some_and(|c| c.rejected == 1)
-            {
-                warn!(
-                    key,
-                    "not recorded: the key is not in the catalogue (no schema)"
-                );
+            if self.report.streams.get(key).is_some_and(|c| c.rejected == 1) {
+                warn!(key, "not recorded: the key is not in the catalogue (no schema)");
             }
             return Ok(());
         };
-        let header = HeaderOnly::decode(data)
-            .ok()
-            .and_then(|h| h.header)
-            .filter(|h| h.seq > 0 && h.stamp_ns > 0);
+        let header = HeaderOnly::decode(data).ok().and_then(|h| h.header).filter(|h| h.seq > 0 && h.stamp_ns > 0);
         let Some(header) = header else {
             self.count(key).rejected += 1;
             return Ok(());
@@ -334,26 +301,19 @@ impl WriterLoop {
             None => format!("run-{}", naming::utc_stamp(now)),
         };
         let path = naming::unique_path(&self.config.out_dir, &stem);
-        let trial_meta = trial_id
-            .as_ref()
-            .and(self.tracker.last_state())
-            .map(trial::trial_metadata);
+        let trial_meta = trial_id.as_ref().and(self.tracker.last_state()).map(trial::trial_metadata);
         let file = McapFile::create(&path, &self.config, &self.context, trial_meta, now)?;
         info!(path = %path.display(), trial = trial_id.as_deref().unwrap_or("-"), "recording");
         self.file = Some((file, trial_id));
         Ok(())
     }
 
-    fn rotate(
-        &mut self,
-        previous: Option<&v1::TrialState>,
-        id: Option<String>,
-        now: i64,
-    ) -> Result<(), RecorderError> {
+    fn rotate(&mut self, previous: Option<&v1::TrialState>, id: Option<String>, now: i64) -> Result<(), RecorderError> {
         if let Some((file, _)) = self.file.as_mut()
-            && let Some(result) = previous.and_then(trial::result_metadata) {
-                file.metadata("trial_result", result)?;
-            }
+            && let Some(result) = previous.and_then(trial::result_metadata)
+        {
+            file.metadata("trial_result", result)?;
+        }
         self.close_file()?;
         self.open(id, now)
     }
@@ -362,17 +322,15 @@ impl WriterLoop {
         let Some((mut file, trial_id)) = self.file.take() else {
             return Ok(());
         };
-        if trial_id.is_some() && trial_id.as_deref() == self.tracker.current()
-            && let Some(result) = self.tracker.last_state().and_then(trial::result_metadata) {
-                file.metadata("trial_result", result)?;
-            }
+        if trial_id.is_some()
+            && trial_id.as_deref() == self.tracker.current()
+            && let Some(result) = self.tracker.last_state().and_then(trial::result_metadata)
+        {
+            file.metadata("trial_result", result)?;
+        }
         let (path, messages) = file.finish()?;
         info!(path = %path.display(), messages, "recording finished");
-        self.report.files.push(FileReport {
-            path,
-            trial_id,
-            messages,
-        });
+        self.report.files.push(FileReport { path, trial_id, messages });
         Ok(())
     }
 

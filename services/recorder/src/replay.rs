@@ -39,21 +39,14 @@ pub struct ReplayOptions {
 
 impl Default for ReplayOptions {
     fn default() -> Self {
-        Self {
-            speed: 1.0,
-            lead_in: Duration::from_millis(500),
-            include: Vec::new(),
-        }
+        Self { speed: 1.0, lead_in: Duration::from_millis(500), include: Vec::new() }
     }
 }
 
 impl ReplayOptions {
     pub fn validate(&self) -> Result<(), RecorderError> {
         if !self.speed.is_finite() || self.speed <= 0.0 || self.speed > 1000.0 {
-            return Err(RecorderError::ReplayOptions(format!(
-                "speed {} (must be > 0 and ≤ 1000)",
-                self.speed
-            )));
+            return Err(RecorderError::ReplayOptions(format!("speed {} (must be > 0 and ≤ 1000)", self.speed)));
         }
         Ok(())
     }
@@ -100,11 +93,9 @@ pub async fn replay(
 ) -> Result<ReplayReport, RecorderError> {
     let session = bus.session().clone();
     let path = path.to_owned();
-    tokio::task::spawn_blocking(move || {
-        replay_blocking(&session, &path, &options, &|| shutdown.is_triggered())
-    })
-    .await
-    .map_err(|e| RecorderError::WriterThread(format!("replay task failed: {e}")))?
+    tokio::task::spawn_blocking(move || replay_blocking(&session, &path, &options, &|| shutdown.is_triggered()))
+        .await
+        .map_err(|e| RecorderError::WriterThread(format!("replay task failed: {e}")))?
 }
 
 /// The same, on the calling thread (which it blocks for the length of the recording).
@@ -123,19 +114,14 @@ pub fn replay_blocking(
     let mut first_last: Option<(u64, u64)> = None;
     let (total, _) = read::for_each_message(path, |m| {
         if options.includes(&m.channel.topic) {
-            channels
-                .entry(m.channel.topic.clone())
-                .or_insert_with(|| qos_of(&m.channel, &table));
-            first_last = Some(first_last.map_or((m.log_time, m.log_time), |(a, b)| {
-                (a.min(m.log_time), b.max(m.log_time))
-            }));
+            channels.entry(m.channel.topic.clone()).or_insert_with(|| qos_of(&m.channel, &table));
+            first_last =
+                Some(first_last.map_or((m.log_time, m.log_time), |(a, b)| (a.min(m.log_time), b.max(m.log_time))));
         }
         ControlFlow::Continue(())
     })?;
     if total == 0 || channels.is_empty() {
-        return Err(RecorderError::EmptyRecording {
-            path: path.to_owned(),
-        });
+        return Err(RecorderError::EmptyRecording { path: path.to_owned() });
     }
     let mut publishers = HashMap::new();
     for (topic, qos) in &channels {
@@ -198,9 +184,7 @@ pub fn replay_blocking(
         *per_topic.entry(topic).or_insert(0) += 1;
     }
     drop(rx);
-    let (_, end) = reader
-        .join()
-        .map_err(|_| RecorderError::WriterThread("replay reader panicked".into()))??;
+    let (_, end) = reader.join().map_err(|_| RecorderError::WriterThread("replay reader panicked".into()))??;
     if let Some(e) = publish_error {
         return Err(e);
     }

@@ -12,9 +12,7 @@ use std::{
     path::{Path, PathBuf},
 };
 
-use crate::{
-    channels::StreamInfo, config::RecorderConfig, error::RecorderError, recorder::RecordingContext,
-};
+use crate::{channels::StreamInfo, config::RecorderConfig, error::RecorderError, recorder::RecordingContext};
 
 pub struct McapFile {
     writer: mcap::Writer<BufWriter<File>>,
@@ -28,12 +26,7 @@ pub struct McapFile {
 
 impl std::fmt::Debug for McapFile {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "McapFile({}, {} messages)",
-            self.path.display(),
-            self.messages
-        )
+        write!(f, "McapFile({}, {} messages)", self.path.display(), self.messages)
     }
 }
 
@@ -56,11 +49,8 @@ impl McapFile {
         now_ns: i64,
     ) -> Result<Self, RecorderError> {
         let file = File::create(path).map_err(|e| RecorderError::io(path, e))?;
-        let sync_handle = if config.fsync {
-            Some(file.try_clone().map_err(|e| RecorderError::io(path, e))?)
-        } else {
-            None
-        };
+        let sync_handle =
+            if config.fsync { Some(file.try_clone().map_err(|e| RecorderError::io(path, e))?) } else { None };
         let writer = config
             .write_options()
             .create(BufWriter::with_capacity(1 << 20, file))
@@ -77,10 +67,7 @@ impl McapFile {
         let mut recording = BTreeMap::new();
         recording.insert("recorder_site".into(), context.site.as_str().to_owned());
         recording.insert("clock".into(), "log_time: arrival on the recorder's host clock (ns since the UNIX epoch); publish_time: the publisher's header stamp".into());
-        recording.insert(
-            "software".into(),
-            format!("teleop-recorder {}", env!("CARGO_PKG_VERSION")),
-        );
+        recording.insert("software".into(), format!("teleop-recorder {}", env!("CARGO_PKG_VERSION")));
         recording.insert("started_utc".into(), crate::naming::utc_stamp(now_ns));
         recording.insert("key_expr".into(), config.key_expr.clone());
         match &context.urdf {
@@ -103,13 +90,7 @@ impl McapFile {
         Ok(out)
     }
 
-    fn attach(
-        &mut self,
-        name: &str,
-        media_type: &str,
-        data: &[u8],
-        stamp: u64,
-    ) -> Result<(), RecorderError> {
+    fn attach(&mut self, name: &str, media_type: &str, data: &[u8], stamp: u64) -> Result<(), RecorderError> {
         let attachment = mcap::Attachment {
             log_time: stamp,
             create_time: stamp,
@@ -117,21 +98,12 @@ impl McapFile {
             media_type: media_type.to_owned(),
             data: std::borrow::Cow::Borrowed(data),
         };
-        self.writer
-            .attach(&attachment)
-            .map_err(|e| RecorderError::mcap(&self.path, e))
+        self.writer.attach(&attachment).map_err(|e| RecorderError::mcap(&self.path, e))
     }
 
-    pub fn metadata(
-        &mut self,
-        name: &str,
-        metadata: BTreeMap<String, String>,
-    ) -> Result<(), RecorderError> {
+    pub fn metadata(&mut self, name: &str, metadata: BTreeMap<String, String>) -> Result<(), RecorderError> {
         self.writer
-            .write_metadata(&mcap::records::Metadata {
-                name: name.to_owned(),
-                metadata,
-            })
+            .write_metadata(&mcap::records::Metadata { name: name.to_owned(), metadata })
             .map_err(|e| RecorderError::mcap(&self.path, e))
     }
 
@@ -172,43 +144,27 @@ impl McapFile {
         data: &[u8],
     ) -> Result<(), RecorderError> {
         let channel_id = self.channel(key, info)?;
-        let header = mcap::records::MessageHeader {
-            channel_id,
-            sequence,
-            log_time: log_time_ns,
-            publish_time: publish_time_ns,
-        };
-        self.writer
-            .write_to_known_channel(&header, data)
-            .map_err(|e| RecorderError::mcap(&self.path, e))?;
+        let header =
+            mcap::records::MessageHeader { channel_id, sequence, log_time: log_time_ns, publish_time: publish_time_ns };
+        self.writer.write_to_known_channel(&header, data).map_err(|e| RecorderError::mcap(&self.path, e))?;
         self.messages += 1;
         Ok(())
     }
 
     /// Closes the open chunk and hands it to the OS (and to the disk with `fsync`).
     pub fn flush(&mut self) -> Result<(), RecorderError> {
-        self.writer
-            .flush()
-            .map_err(|e| RecorderError::mcap(&self.path, e))?;
+        self.writer.flush().map_err(|e| RecorderError::mcap(&self.path, e))?;
         if let Some(file) = &self.sync_handle {
-            file.sync_data()
-                .map_err(|e| RecorderError::io(&self.path, e))?;
+            file.sync_data().map_err(|e| RecorderError::io(&self.path, e))?;
         }
         Ok(())
     }
 
     /// Writes the summary and footer.
     pub fn finish(mut self) -> Result<(PathBuf, u64), RecorderError> {
-        self.writer
-            .finish()
-            .map_err(|e| RecorderError::mcap(&self.path, e))?;
-        let file = self
-            .writer
-            .into_inner()
-            .into_inner()
-            .map_err(|e| RecorderError::io(&self.path, e.into_error()))?;
-        file.sync_all()
-            .map_err(|e| RecorderError::io(&self.path, e))?;
+        self.writer.finish().map_err(|e| RecorderError::mcap(&self.path, e))?;
+        let file = self.writer.into_inner().into_inner().map_err(|e| RecorderError::io(&self.path, e.into_error()))?;
+        file.sync_all().map_err(|e| RecorderError::io(&self.path, e))?;
         Ok((self.path, self.messages))
     }
 

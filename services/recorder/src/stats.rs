@@ -50,10 +50,7 @@ impl RecorderReport {
 
     pub(crate) fn merge_drops(&mut self, drops: &BTreeMap<String, u64>) {
         for (key, n) in drops {
-            self.streams
-                .entry(key.clone())
-                .or_default()
-                .dropped_at_intake = *n;
+            self.streams.entry(key.clone()).or_default().dropped_at_intake = *n;
         }
     }
 }

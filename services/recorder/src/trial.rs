@@ -33,11 +33,7 @@ impl TrialTracker {
             return Segment::Same;
         };
         let id = Some(state.trial_id.clone()).filter(|s| !s.is_empty());
-        let segment = if id == self.current {
-            Segment::Same
-        } else {
-            Segment::Start(id.clone())
-        };
+        let segment = if id == self.current { Segment::Same } else { Segment::Start(id.clone()) };
         self.current = id;
         self.last_state = Some(state);
         segment
@@ -51,9 +47,7 @@ impl TrialTracker {
     /// The newest state of the current trial (its result, once scored).
     #[must_use]
     pub fn last_state(&self) -> Option<&v1::TrialState> {
-        self.last_state
-            .as_ref()
-            .filter(|s| Some(s.trial_id.as_str()) == self.current.as_deref())
+        self.last_state.as_ref().filter(|s| Some(s.trial_id.as_str()) == self.current.as_deref())
     }
 }
 
@@ -93,18 +87,9 @@ pub fn result_metadata(state: &v1::TrialState) -> Option<BTreeMap<String, String
     let mut m = BTreeMap::new();
     m.insert("trial_id".into(), state.trial_id.clone());
     m.insert("success".into(), result.success.to_string());
-    m.insert(
-        "position_error_cm".into(),
-        result.position_error_cm.to_string(),
-    );
-    m.insert(
-        "orientation_error_deg".into(),
-        result.orientation_error_deg.to_string(),
-    );
-    m.insert(
-        "completion_time_s".into(),
-        result.completion_time_s.to_string(),
-    );
+    m.insert("position_error_cm".into(), result.position_error_cm.to_string());
+    m.insert("orientation_error_deg".into(), result.orientation_error_deg.to_string());
+    m.insert("completion_time_s".into(), result.completion_time_s.to_string());
     m.insert(
         "failure".into(),
         v1::FailureReason::try_from(result.failure)
@@ -125,45 +110,20 @@ mod tests {
     use super::*;
 
     fn state(id: &str, phase: v1::TrialPhase) -> Vec<u8> {
-        v1::TrialState {
-            trial_id: id.into(),
-            phase: phase as i32,
-            day: 1,
-            ..Default::default()
-        }
-        .encode_to_vec()
+        v1::TrialState { trial_id: id.into(), phase: phase as i32, day: 1, ..Default::default() }.encode_to_vec()
     }
 
     #[test]
     fn new_ids_start_segments() {
         let mut t = TrialTracker::default();
-        assert_eq!(
-            t.observe(&state("", v1::TrialPhase::Idle)),
-            Segment::Same,
-            "no trial yet: stay in the run file"
-        );
-        assert_eq!(
-            t.observe(&state("t1", v1::TrialPhase::Explore)),
-            Segment::Start(Some("t1".into()))
-        );
-        assert_eq!(
-            t.observe(&state("t1", v1::TrialPhase::Refine)),
-            Segment::Same
-        );
+        assert_eq!(t.observe(&state("", v1::TrialPhase::Idle)), Segment::Same, "no trial yet: stay in the run file");
+        assert_eq!(t.observe(&state("t1", v1::TrialPhase::Explore)), Segment::Start(Some("t1".into())));
+        assert_eq!(t.observe(&state("t1", v1::TrialPhase::Refine)), Segment::Same);
         assert_eq!(t.current(), Some("t1"));
-        assert_eq!(
-            t.observe(&state("t2", v1::TrialPhase::Explore)),
-            Segment::Start(Some("t2".into()))
-        );
-        assert_eq!(
-            t.observe(&state("", v1::TrialPhase::Idle)),
-            Segment::Start(None)
-        );
+        assert_eq!(t.observe(&state("t2", v1::TrialPhase::Explore)), Segment::Start(Some("t2".into())));
+        assert_eq!(t.observe(&state("", v1::TrialPhase::Idle)), Segment::Start(None));
         assert_eq!(t.observe(b"\xff\xff garbage"), Segment::Same);
-        assert!(
-            t.last_state().is_none(),
-            "outside trials there is no trial state"
-        );
+        assert!(t.last_state().is_none(), "outside trials there is no trial state");
     }
 
     #[test]
@@ -172,22 +132,12 @@ mod tests {
             trial_id: "d2-s1-O3-r4".into(),
             object: v1::ObjectConfig::O3 as i32,
             phase: v1::TrialPhase::Done as i32,
-            result: Some(v1::TrialResult {
-                success: true,
-                position_error_cm: 2.5,
-                ..Default::default()
-            }),
+            result: Some(v1::TrialResult { success: true, position_error_cm: 2.5, ..Default::default() }),
             ..Default::default()
         };
-        assert_eq!(
-            trial_metadata(&s).get("object").map(String::as_str),
-            Some("O3")
-        );
+        assert_eq!(trial_metadata(&s).get("object").map(String::as_str), Some("O3"));
         let r = result_metadata(&s).expect("scored");
         assert_eq!(r.get("position_error_cm").map(String::as_str), Some("2.5"));
-        assert_eq!(
-            r.get("final_phase").map(String::as_str),
-            Some("TRIAL_PHASE_DONE")
-        );
+        assert_eq!(r.get("final_phase").map(String::as_str), Some("TRIAL_PHASE_DONE"));
     }
 }

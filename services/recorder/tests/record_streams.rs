@@ -23,70 +23,23 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
     let (leader, follower) = two_sites().await;
     let rec = recorder(&follower, dir.path()).await;
 
-    let arm_cmd = leader
-        .publisher(&keys::ARM_COMMAND, "operator")
-        .await
-        .expect("pub");
-    let hand_cmd = leader
-        .publisher(&keys::HAND_COMMAND, "operator")
-        .await
-        .expect("pub");
-    let force_cmd = leader
-        .publisher(&keys::HAPTIC_FORCE_COMMAND, "haptics")
-        .await
-        .expect("pub");
-    let device = leader
-        .publisher(&keys::HAPTIC_DEVICE_STATE, "haptics")
-        .await
-        .expect("pub");
-    let trial_cmd = leader
-        .publisher(&keys::TRIAL_COMMAND, "experiment")
-        .await
-        .expect("pub");
-    let leader_health = leader
-        .publisher(&keys::health(Site::Leader, "haptics"), "haptics")
-        .await
-        .expect("pub");
-    let arm_state = follower
-        .publisher(&keys::ARM_STATE, "arm")
-        .await
-        .expect("pub");
-    let tactile = follower
-        .publisher(&keys::TACTILE_FRAMES, "tactile")
-        .await
-        .expect("pub");
-    let forces = follower
-        .publisher(&keys::FINGER_FORCES, "tactile")
-        .await
-        .expect("pub");
-    let contacts = follower
-        .publisher(&keys::CONTACTS, "contacts")
-        .await
-        .expect("pub");
-    let mesh = follower
-        .publisher(&keys::SHAPE_MESH, "gp")
-        .await
-        .expect("pub");
-    let truth = follower
-        .publisher(&keys::GROUND_TRUTH, "twin")
-        .await
-        .expect("pub");
-    let ping = follower
-        .publisher(&keys::monitor_ping(Site::Follower), "monitor")
-        .await
-        .expect("pub");
+    let arm_cmd = leader.publisher(&keys::ARM_COMMAND, "operator").await.expect("pub");
+    let hand_cmd = leader.publisher(&keys::HAND_COMMAND, "operator").await.expect("pub");
+    let force_cmd = leader.publisher(&keys::HAPTIC_FORCE_COMMAND, "haptics").await.expect("pub");
+    let device = leader.publisher(&keys::HAPTIC_DEVICE_STATE, "haptics").await.expect("pub");
+    let trial_cmd = leader.publisher(&keys::TRIAL_COMMAND, "experiment").await.expect("pub");
+    let leader_health = leader.publisher(&keys::health(Site::Leader, "haptics"), "haptics").await.expect("pub");
+    let arm_state = follower.publisher(&keys::ARM_STATE, "arm").await.expect("pub");
+    let tactile = follower.publisher(&keys::TACTILE_FRAMES, "tactile").await.expect("pub");
+    let forces = follower.publisher(&keys::FINGER_FORCES, "tactile").await.expect("pub");
+    let contacts = follower.publisher(&keys::CONTACTS, "contacts").await.expect("pub");
+    let mesh = follower.publisher(&keys::SHAPE_MESH, "gp").await.expect("pub");
+    let truth = follower.publisher(&keys::GROUND_TRUTH, "twin").await.expect("pub");
+    let ping = follower.publisher(&keys::monitor_ping(Site::Follower), "monitor").await.expect("pub");
     // Not in the catalogue: must be counted, not recorded.
-    let stray = leader
-        .session()
-        .declare_publisher("teleop/leader/nobody/stray")
-        .await
-        .expect("raw pub");
+    let stray = leader.session().declare_publisher("teleop/leader/nobody/stray").await.expect("raw pub");
 
-    let big_mesh = || v1::ShapeMesh {
-        vertices_m: vec![0.25; 25_000],
-        revision: 1,
-        ..Default::default()
-    };
+    let big_mesh = || v1::ShapeMesh { vertices_m: vec![0.25; 25_000], revision: 1, ..Default::default() };
     warm_up(&arm_cmd, &rec, v1::ArmCommand::default).await;
     warm_up(&hand_cmd, &rec, v1::HandCommand::default).await;
     warm_up(&force_cmd, &rec, v1::HapticForceCommand::default).await;
@@ -103,63 +56,24 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
 
     let mut sent_meshes: BTreeMap<u64, Vec<u8>> = BTreeMap::new();
     for i in 0..ROUNDS {
-        arm_cmd
-            .put(&mut v1::ArmCommand {
-                enable: i % 2 == 0,
-                ..Default::default()
-            })
-            .await
-            .expect("put");
-        hand_cmd
-            .put(&mut v1::HandCommand::default())
-            .await
-            .expect("put");
-        force_cmd
-            .put(&mut v1::HapticForceCommand::default())
-            .await
-            .expect("put");
-        device
-            .put(&mut v1::HapticDeviceState::default())
-            .await
-            .expect("put");
-        arm_state
-            .put(&mut v1::ArmState::default())
-            .await
-            .expect("put");
-        tactile
-            .put(&mut v1::TactileFrame::default())
-            .await
-            .expect("put");
-        forces
-            .put(&mut v1::FingerForces::default())
-            .await
-            .expect("put");
+        arm_cmd.put(&mut v1::ArmCommand { enable: i % 2 == 0, ..Default::default() }).await.expect("put");
+        hand_cmd.put(&mut v1::HandCommand::default()).await.expect("put");
+        force_cmd.put(&mut v1::HapticForceCommand::default()).await.expect("put");
+        device.put(&mut v1::HapticDeviceState::default()).await.expect("put");
+        arm_state.put(&mut v1::ArmState::default()).await.expect("put");
+        tactile.put(&mut v1::TactileFrame::default()).await.expect("put");
+        forces.put(&mut v1::FingerForces::default()).await.expect("put");
         ping.put(&mut v1::Ping::default()).await.expect("put");
         if i % 10 == 0 {
             let mut m = big_mesh();
             m.revision = i as u64;
             mesh.put(&mut m).await.expect("put");
             sent_meshes.insert(m.header.as_ref().map_or(0, |h| h.seq), m.encode_to_vec());
-            contacts
-                .put(&mut v1::Contacts::default())
-                .await
-                .expect("put");
-            truth
-                .put(&mut v1::GroundTruth::default())
-                .await
-                .expect("put");
-            trial_cmd
-                .put(&mut v1::TrialCommand::default())
-                .await
-                .expect("put");
-            leader_health
-                .put(&mut v1::ServiceHealth::default())
-                .await
-                .expect("put");
-            stray
-                .put(v1::ArmCommand::default().encode_to_vec())
-                .await
-                .expect("put");
+            contacts.put(&mut v1::Contacts::default()).await.expect("put");
+            truth.put(&mut v1::GroundTruth::default()).await.expect("put");
+            trial_cmd.put(&mut v1::TrialCommand::default()).await.expect("put");
+            leader_health.put(&mut v1::ServiceHealth::default()).await.expect("put");
+            stray.put(v1::ArmCommand::default().encode_to_vec()).await.expect("put");
         }
         tokio::time::sleep(Duration::from_millis(1)).await;
     }
@@ -191,10 +105,7 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
         } else if last_written.1.elapsed() > Duration::from_secs(1) {
             break;
         }
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "the recorder never settled"
-        );
+        assert!(tokio::time::Instant::now() < deadline, "the recorder never settled");
     }
     let report = rec.stop().await.expect("stops cleanly");
     assert_eq!(report.dropped(), 0, "{report:?}");
@@ -205,15 +116,10 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
     assert_eq!(end, read::ReadEnd::Complete);
     let by_topic = seqs_by_topic(&seen);
     for (key, last) in &expected {
-        let seqs = by_topic
-            .get(key)
-            .unwrap_or_else(|| panic!("{key} not recorded"));
+        let seqs = by_topic.get(key).unwrap_or_else(|| panic!("{key} not recorded"));
         let first = seqs[0];
         let want: Vec<u64> = (first..=*last).collect();
-        assert_eq!(
-            seqs, &want,
-            "{key}: recorded sequence numbers must run from {first} to {last} without a gap"
-        );
+        assert_eq!(seqs, &want, "{key}: recorded sequence numbers must run from {first} to {last} without a gap");
         assert_eq!(report.streams[key].written, seqs.len() as u64);
     }
     assert!(!by_topic.contains_key("teleop/leader/nobody/stray"));
@@ -222,23 +128,12 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
         report.streams["teleop/leader/nobody/stray"].received
     );
     for s in &seen {
-        assert_eq!(
-            s.publish_time, s.stamp_ns as u64,
-            "{}: publish_time is the header stamp",
-            s.topic
-        );
+        assert_eq!(s.publish_time, s.stamp_ns as u64, "{}: publish_time is the header stamp", s.topic);
         // One host, one clock: a message arrives after it was stamped.
-        assert!(
-            s.log_time + 1_000_000 >= s.publish_time,
-            "{}: log time before the stamp",
-            s.topic
-        );
+        assert!(s.log_time + 1_000_000 >= s.publish_time, "{}: log time before the stamp", s.topic);
     }
-    let recorded_meshes: BTreeMap<u64, &Vec<u8>> = seen
-        .iter()
-        .filter(|s| s.topic == keys::SHAPE_MESH.key())
-        .map(|s| (s.seq, &s.data))
-        .collect();
+    let recorded_meshes: BTreeMap<u64, &Vec<u8>> =
+        seen.iter().filter(|s| s.topic == keys::SHAPE_MESH.key()).map(|s| (s.seq, &s.data)).collect();
     for (seq, bytes) in &sent_meshes {
         assert_eq!(
             recorded_meshes.get(seq).map(|b| b.as_slice()),
@@ -250,22 +145,12 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
     // Schemas and channels as Foxglove expects them.
     let mut checked = 0;
     read::for_each_message(path, |m| {
-        let schema = m
-            .channel
-            .schema
-            .as_ref()
-            .expect("every channel has a schema");
+        let schema = m.channel.schema.as_ref().expect("every channel has a schema");
         assert_eq!(schema.encoding, "protobuf");
         assert_eq!(m.channel.message_encoding, "protobuf");
         assert_eq!(&schema.data[..], teleop_msgs::FILE_DESCRIPTOR_SET);
         let table = teleop_recorder::ChannelTable::from_catalogue();
-        assert_eq!(
-            schema.name,
-            table
-                .lookup(&m.channel.topic)
-                .expect("catalogued")
-                .type_name
-        );
+        assert_eq!(schema.name, table.lookup(&m.channel.topic).expect("catalogued").type_name);
         assert!(m.channel.metadata.contains_key("qos"));
         checked += 1;
         std::ops::ControlFlow::Continue(())
@@ -275,34 +160,15 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
 
     let overview = read::overview(path).expect("overview");
     assert!(overview.complete);
-    assert!(
-        overview
-            .attachments
-            .iter()
-            .any(|(name, media, data)| name == "teleop.toml"
-                && media == "application/toml"
-                && data.starts_with(b"[follower]"))
-    );
-    let recording = &overview
-        .metadata
-        .iter()
-        .find(|(n, _)| n == "recording")
-        .expect("recording metadata")
-        .1;
-    assert_eq!(
-        recording.get("recorder_site").map(String::as_str),
-        Some("follower")
-    );
-    assert_eq!(
-        recording.get("urdf").map(String::as_str),
-        Some("not configured")
-    );
+    assert!(overview.attachments.iter().any(|(name, media, data)| name == "teleop.toml"
+        && media == "application/toml"
+        && data.starts_with(b"[follower]")));
+    let recording = &overview.metadata.iter().find(|(n, _)| n == "recording").expect("recording metadata").1;
+    assert_eq!(recording.get("recorder_site").map(String::as_str), Some("follower"));
+    assert_eq!(recording.get("urdf").map(String::as_str), Some("not configured"));
 
     if let Some(reports) = validate_with_python(std::slice::from_ref(path), false, &["teleop.toml"]) {
         assert!(reports[0].contains("\"valid\": true"), "{reports:?}");
-        assert!(
-            reports[0].contains(&format!("\"messages\": {}", seen.len())),
-            "{reports:?}"
-        );
+        assert!(reports[0].contains(&format!("\"messages\": {}", seen.len())), "{reports:?}");
     }
 }

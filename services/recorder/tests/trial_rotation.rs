@@ -27,10 +27,7 @@ fn state(id: &str, phase: v1::TrialPhase, result: Option<v1::TrialResult>) -> v1
 
 /// Waits until the recorder has written `n` messages in all.
 async fn written(rec: &Recorder, n: u64) {
-    until(&format!("{n} messages written"), || {
-        rec.snapshot().written() >= n
-    })
-    .await;
+    until(&format!("{n} messages written"), || rec.snapshot().written() >= n).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -38,18 +35,9 @@ async fn a_file_per_trial() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (leader, follower) = two_sites().await;
     let rec = recorder(&follower, dir.path()).await;
-    let trial = follower
-        .publisher(&keys::TRIAL_STATE, "trial")
-        .await
-        .expect("pub");
-    let arm = follower
-        .publisher(&keys::ARM_STATE, "arm")
-        .await
-        .expect("pub");
-    let cmd = leader
-        .publisher(&keys::ARM_COMMAND, "operator")
-        .await
-        .expect("pub");
+    let trial = follower.publisher(&keys::TRIAL_STATE, "trial").await.expect("pub");
+    let arm = follower.publisher(&keys::ARM_STATE, "arm").await.expect("pub");
+    let cmd = leader.publisher(&keys::ARM_COMMAND, "operator").await.expect("pub");
 
     warm_up(&trial, &rec, || state("", v1::TrialPhase::Idle, None)).await;
     warm_up(&arm, &rec, v1::ArmState::default).await;
@@ -85,91 +73,42 @@ async fn a_file_per_trial() {
         step(2).await;
     }
     let report = rec.stop().await.expect("stops");
-    let names: Vec<String> = report
-        .files
-        .iter()
-        .map(|f| {
-            f.path
-                .file_name()
-                .expect("name")
-                .to_string_lossy()
-                .into_owned()
-        })
-        .collect();
+    let names: Vec<String> =
+        report.files.iter().map(|f| f.path.file_name().expect("name").to_string_lossy().into_owned()).collect();
     assert_eq!(names.len(), 4, "{names:?}");
     assert!(names[0].starts_with("run-"), "{names:?}");
     assert_eq!(names[1], "t1.mcap");
     assert_eq!(names[2], "t2.mcap");
     assert!(names[3].starts_with("run-"), "{names:?}");
     assert_eq!(report.files[1].trial_id.as_deref(), Some("t1"));
-    assert_eq!(
-        files(dir.path()).len(),
-        4,
-        "and nothing else in the directory"
-    );
+    assert_eq!(files(dir.path()).len(), 4, "and nothing else in the directory");
 
     let (t1, end) = messages(&report.files[1].path);
     assert_eq!(end, read::ReadEnd::Complete);
-    assert_eq!(
-        t1.len(),
-        9,
-        "three trial states and two other messages after each"
-    );
-    assert_eq!(
-        t1[0].topic,
-        keys::TRIAL_STATE.key(),
-        "the trial state that names the trial comes first"
-    );
-    assert_eq!(
-        t1.iter()
-            .filter(|s| s.topic == keys::TRIAL_STATE.key())
-            .count(),
-        3
-    );
+    assert_eq!(t1.len(), 9, "three trial states and two other messages after each");
+    assert_eq!(t1[0].topic, keys::TRIAL_STATE.key(), "the trial state that names the trial comes first");
+    assert_eq!(t1.iter().filter(|s| s.topic == keys::TRIAL_STATE.key()).count(), 3);
     let (t2, _) = messages(&report.files[2].path);
     assert_eq!(t2.len(), 3);
     let (after, _) = messages(&report.files[3].path);
     assert_eq!(after[0].topic, keys::TRIAL_STATE.key());
 
     let o1 = read::overview(&report.files[1].path).expect("overview");
-    let meta = |name: &str| {
-        o1.metadata
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, m)| m.clone())
-    };
+    let meta = |name: &str| o1.metadata.iter().find(|(n, _)| n == name).map(|(_, m)| m.clone());
     let trial_meta = meta("trial").expect("trial metadata");
     assert_eq!(trial_meta.get("trial_id").map(String::as_str), Some("t1"));
     assert_eq!(trial_meta.get("object").map(String::as_str), Some("O2"));
     assert_eq!(trial_meta.get("day").map(String::as_str), Some("2"));
     let result = meta("trial_result").expect("scored trial has a result");
     assert_eq!(result.get("success").map(String::as_str), Some("true"));
-    assert_eq!(
-        result.get("position_error_cm").map(String::as_str),
-        Some("2.25")
-    );
+    assert_eq!(result.get("position_error_cm").map(String::as_str), Some("2.25"));
     let o2 = read::overview(&report.files[2].path).expect("overview");
-    assert!(
-        o2.metadata.iter().all(|(n, _)| n != "trial_result"),
-        "t2 was never scored"
-    );
-    assert!(
-        read::overview(&report.files[0].path)
-            .expect("o")
-            .metadata
-            .iter()
-            .all(|(n, _)| n != "trial")
-    );
+    assert!(o2.metadata.iter().all(|(n, _)| n != "trial_result"), "t2 was never scored");
+    assert!(read::overview(&report.files[0].path).expect("o").metadata.iter().all(|(n, _)| n != "trial"));
 
-    if let Some(reports) = validate_with_python(
-        &report
-            .files
-            .iter()
-            .map(|f| f.path.clone())
-            .collect::<Vec<_>>(),
-        false,
-        &[],
-    ) {
+    if let Some(reports) =
+        validate_with_python(&report.files.iter().map(|f| f.path.clone()).collect::<Vec<_>>(), false, &[])
+    {
         assert_eq!(reports.len(), 4);
     }
     tokio::time::sleep(Duration::from_millis(10)).await;

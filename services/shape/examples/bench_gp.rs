@@ -4,8 +4,7 @@
 use teleop_shape::bench::{self, BenchPlan};
 
 fn list(arg: Option<String>, default: &[usize]) -> Vec<usize> {
-    arg.map(|s| s.split(',').filter_map(|v| v.trim().parse().ok()).collect())
-        .unwrap_or_else(|| default.to_vec())
+    arg.map(|s| s.split(',').filter_map(|v| v.trim().parse().ok()).collect()).unwrap_or_else(|| default.to_vec())
 }
 
 fn main() {
@@ -13,13 +12,7 @@ fn main() {
     let contacts = list(args.next(), &[100, 300, 1000]);
     let grids = list(args.next(), &[32, 48, 64]);
     let iterations = args.next().and_then(|s| s.parse().ok()).unwrap_or(15);
-    let plan = BenchPlan {
-        contacts,
-        grids,
-        iterations,
-        seed: 1,
-        dense: false,
-    };
+    let plan = BenchPlan { contacts, grids, iterations, seed: 1, dense: false };
     println!("N grid update | solve grid mesh variance | total (median / p99 ms) | vertices evals");
     for r in bench::run(&plan) {
         println!(

@@ -27,25 +27,15 @@ impl BenchScene {
     pub fn paper_o1() -> Self {
         Self {
             object: BoxObject::paper_o1([0.0, 0.0], 0.0),
-            bounds: Bounds3 {
-                min_m: [-0.15, -0.15, 0.0],
-                max_m: [0.15, 0.15, 0.2],
-            },
-            prior: SpherePrior {
-                center_m: [0.0, 0.0, 0.0],
-                radius_m: 0.12,
-            },
+            bounds: Bounds3 { min_m: [-0.15, -0.15, 0.0], max_m: [0.15, 0.15, 0.2] },
+            prior: SpherePrior { center_m: [0.0, 0.0, 0.0], radius_m: 0.12 },
             noise_var: 1e-4,
         }
     }
 
     #[must_use]
     pub fn gp_config(&self) -> GpConfig {
-        GpConfig {
-            kernel_radius_m: self.bounds.diagonal_m(),
-            noise_var: self.noise_var,
-            ..GpConfig::default()
-        }
+        GpConfig { kernel_radius_m: self.bounds.diagonal_m(), noise_var: self.noise_var, ..GpConfig::default() }
     }
 
     /// `n` touchable-face contacts, after merging at the configured spacing: the sampler is
@@ -56,15 +46,8 @@ impl BenchScene {
         let mut kept: Vec<[f64; 3]> = Vec::with_capacity(n);
         let mut round = 0;
         while kept.len() < n && round < 64 {
-            for p in self
-                .object
-                .sample_touchable(4 * n, seed.wrapping_add(round))
-            {
-                if kept.len() < n
-                    && kept
-                        .iter()
-                        .all(|q| crate::kernel::distance(p, *q) >= spacing)
-                {
+            for p in self.object.sample_touchable(4 * n, seed.wrapping_add(round)) {
+                if kept.len() < n && kept.iter().all(|q| crate::kernel::distance(p, *q) >= spacing) {
                     kept.push(p);
                 }
             }
@@ -89,18 +72,11 @@ pub fn summarise(samples: &[f64]) -> Summary {
     let mut v = samples.to_vec();
     v.sort_by(f64::total_cmp);
     let at = |q: f64| {
-        #[allow(
-            clippy::cast_possible_truncation,
-            clippy::cast_sign_loss,
-            clippy::cast_precision_loss
-        )]
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
         let i = ((q * (v.len() - 1) as f64).round() as usize).min(v.len() - 1);
         v[i]
     };
-    Summary {
-        median_ms: at(0.5),
-        p99_ms: at(0.99),
-    }
+    Summary { median_ms: at(0.5), p99_ms: at(0.99) }
 }
 
 /// One row of the benchmark.
@@ -166,13 +142,7 @@ fn row(
 
 /// Times one configuration: `iterations` full updates, then `iterations` incremental ones.
 #[must_use]
-pub fn bench_case(
-    scene: &BenchScene,
-    n: usize,
-    grid_n: usize,
-    sampling: Sampling,
-    plan: &BenchPlan,
-) -> Vec<BenchRow> {
+pub fn bench_case(scene: &BenchScene, n: usize, grid_n: usize, sampling: Sampling, plan: &BenchPlan) -> Vec<BenchRow> {
     let Ok(grid) = GridSpec::new(scene.bounds, grid_n) else {
         return Vec::new();
     };

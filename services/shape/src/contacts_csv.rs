@@ -26,16 +26,12 @@ pub fn parse_contacts(text: &str) -> Result<Vec<[f64; 3]>, ShapeError> {
         }
         let mut p = [0.0; 3];
         for (slot, f) in p.iter_mut().zip(&fields) {
-            *slot = f.parse::<f64>().map_err(|e| ShapeError::Parse {
-                line: lineno,
-                message: format!("'{f}' is not a number: {e}"),
-            })?;
+            *slot = f
+                .parse::<f64>()
+                .map_err(|e| ShapeError::Parse { line: lineno, message: format!("'{f}' is not a number: {e}") })?;
         }
         if !crate::kernel::is_finite3(p) {
-            return Err(ShapeError::Parse {
-                line: lineno,
-                message: format!("contact {p:?} is not finite"),
-            });
+            return Err(ShapeError::Parse { line: lineno, message: format!("contact {p:?} is not finite") });
         }
         out.push(p);
     }
@@ -43,10 +39,7 @@ pub fn parse_contacts(text: &str) -> Result<Vec<[f64; 3]>, ShapeError> {
 }
 
 pub fn read_contacts(path: &Path) -> Result<Vec<[f64; 3]>, ShapeError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ShapeError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ShapeError::Io { path: path.to_owned(), source })?;
     parse_contacts(&text)
 }
 
@@ -54,10 +47,7 @@ pub fn read_contacts(path: &Path) -> Result<Vec<[f64; 3]>, ShapeError> {
 pub fn check_contact_set(points: &[[f64; 3]]) -> Result<(), ShapeError> {
     let first = *points.first().ok_or(ShapeError::Empty)?;
     if points.len() > 1 && points.iter().all(|p| *p == first) {
-        return Err(ShapeError::AllIdentical {
-            count: points.len(),
-            point: first,
-        });
+        return Err(ShapeError::AllIdentical { count: points.len(), point: first });
     }
     Ok(())
 }
@@ -68,19 +58,13 @@ mod tests {
 
     #[test]
     fn parses_with_header_comments_and_blank_lines() {
-        let pts =
-            parse_contacts("x,y,z\n# a comment\n0.1, 0.2,0.3\n\n-1e-2,0,5\n").expect("parses");
+        let pts = parse_contacts("x,y,z\n# a comment\n0.1, 0.2,0.3\n\n-1e-2,0,5\n").expect("parses");
         assert_eq!(pts, vec![[0.1, 0.2, 0.3], [-0.01, 0.0, 5.0]]);
     }
 
     #[test]
     fn bad_lines_name_their_number() {
-        for (text, line) in [
-            ("0,0,0\n1,2\n", 2),
-            ("0,0,0\n0,nan,0\n", 2),
-            ("inf,0,0\n", 1),
-            ("0,0,0\n0,0,abc\n", 2),
-        ] {
+        for (text, line) in [("0,0,0\n1,2\n", 2), ("0,0,0\n0,nan,0\n", 2), ("inf,0,0\n", 1), ("0,0,0\n0,0,abc\n", 2)] {
             match parse_contacts(text) {
                 Err(ShapeError::Parse { line: l, .. }) => assert_eq!(l, line, "{text:?}"),
                 other => panic!("{text:?}: {other:?}"),
@@ -91,10 +75,7 @@ mod tests {
     #[test]
     fn degenerate_sets_are_rejected() {
         assert!(matches!(check_contact_set(&[]), Err(ShapeError::Empty)));
-        assert!(matches!(
-            check_contact_set(&[[1.0, 2.0, 3.0]; 4]),
-            Err(ShapeError::AllIdentical { count: 4, .. })
-        ));
+        assert!(matches!(check_contact_set(&[[1.0, 2.0, 3.0]; 4]), Err(ShapeError::AllIdentical { count: 4, .. })));
         assert!(check_contact_set(&[[1.0, 2.0, 3.0]]).is_ok());
         assert!(check_contact_set(&[[1.0, 2.0, 3.0], [1.0, 2.0, 3.1]]).is_ok());
     }

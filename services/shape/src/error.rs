@@ -8,9 +8,7 @@ pub enum ShapeError {
     NonFinite { what: &'static str, value: [f64; 3] },
     #[error("no contacts: a surface needs at least one contact point")]
     Empty,
-    #[error(
-        "all {count} contacts are the same point {point:?}: they carry one contact's information"
-    )]
+    #[error("all {count} contacts are the same point {point:?}: they carry one contact's information")]
     AllIdentical { count: usize, point: [f64; 3] },
     #[error("bounds have zero or negative volume: min {min:?}, max {max:?}")]
     InvalidBounds { min: [f64; 3], max: [f64; 3] },
@@ -30,15 +28,10 @@ pub enum ShapeError {
     CapReached(usize),
     #[error("contact index {index} out of range ({count} contacts)")]
     NoSuchContact { index: usize, count: usize },
-    #[error(
-        "the covariance became numerically singular adding contact {point:?} (pivot {pivot:e})"
-    )]
+    #[error("the covariance became numerically singular adding contact {point:?} (pivot {pivot:e})")]
     IllConditioned { point: [f64; 3], pivot: f64 },
     #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     #[error("line {line}: {message}")]
     Parse { line: usize, message: String },
 }

@@ -84,11 +84,7 @@ pub fn reconstruct(
     let grid_ms = ms_since(t0);
     let t1 = Instant::now();
     let level_set = mc::extract(grid, &field, ws);
-    let mut mesh = Mesh {
-        vertices: level_set.vertices,
-        triangles: level_set.triangles,
-        ..Mesh::default()
-    };
+    let mut mesh = Mesh { vertices: level_set.vertices, triangles: level_set.triangles, ..Mesh::default() };
     mesh.normals = vertex_normals(&ev, &mesh);
     let mesh_ms = ms_since(t1);
     let t2 = Instant::now();
@@ -99,12 +95,7 @@ pub fn reconstruct(
         is_prior: gp.is_empty(),
         contact_count: gp.len(),
         gp_revision: gp.revision(),
-        times: StageTimes {
-            solve_ms: 0.0,
-            grid_ms,
-            mesh_ms,
-            variance_ms,
-        },
+        times: StageTimes { solve_ms: 0.0, grid_ms, mesh_ms, variance_ms },
         sampling: field.stats,
     }
 }
@@ -113,10 +104,7 @@ pub fn reconstruct(
 /// face normals.
 fn vertex_normals(ev: &FieldEvaluator, mesh: &Mesh) -> Vec<[f64; 3]> {
     let mut grads = vec![[0.0; 3]; mesh.vertices.len()];
-    grads
-        .par_chunks_mut(128)
-        .zip(mesh.vertices.par_chunks(128))
-        .for_each(|(g, v)| ev.gradients(v, g));
+    grads.par_chunks_mut(128).zip(mesh.vertices.par_chunks(128)).for_each(|(g, v)| ev.gradients(v, g));
     let mut fallback: Option<Vec<[f64; 3]>> = None;
     for (i, g) in grads.iter_mut().enumerate() {
         let n = crate::kernel::norm(*g);
@@ -126,11 +114,7 @@ fn vertex_normals(ev: &FieldEvaluator, mesh: &Mesh) -> Vec<[f64; 3]> {
             let faces = fallback.get_or_insert_with(|| face_normal_sums(mesh));
             let f = faces[i];
             let fnorm = crate::kernel::norm(f);
-            *g = if fnorm > 0.0 {
-                f.map(|x| x / fnorm)
-            } else {
-                [0.0, 0.0, 1.0]
-            };
+            *g = if fnorm > 0.0 { f.map(|x| x / fnorm) } else { [0.0, 0.0, 1.0] };
         }
     }
     grads
@@ -215,13 +199,7 @@ impl ShapeEstimator {
 
     /// The mesh of the current posterior.
     pub fn update(&mut self) -> Reconstruction {
-        let mut rec = reconstruct(
-            &self.gp,
-            &self.grid,
-            self.sampling,
-            self.variance_mode,
-            &mut self.ws,
-        );
+        let mut rec = reconstruct(&self.gp, &self.grid, self.sampling, self.variance_mode, &mut self.ws);
         rec.times.solve_ms = std::mem::take(&mut self.solve_ms_since_update);
         rec
     }

@@ -99,11 +99,7 @@ impl FieldEvaluator {
     #[must_use]
     pub fn block_bounds(&self, centre: [f64; 3], half_extent: [f64; 3]) -> Bounds {
         let h = norm(half_extent);
-        let t = self.arch.dispatch(TaylorOp {
-            ev: self,
-            c: centre,
-            h,
-        });
+        let t = self.arch.dispatch(TaylorOp { ev: self, c: centre, h });
         let r = self.radius_m;
         let dist = norm(crate::kernel::sub(centre, self.prior.center_m));
         let u = self.prior.gradient(centre);
@@ -115,17 +111,10 @@ impl FieldEvaluator {
             * (hs[0].abs() * e[0] * e[0]
                 + hs[3].abs() * e[1] * e[1]
                 + hs[5].abs() * e[2] * e[2]
-                + 2.0
-                    * (hs[1].abs() * e[0] * e[1]
-                        + hs[2].abs() * e[0] * e[2]
-                        + hs[4].abs() * e[1] * e[2]));
+                + 2.0 * (hs[1].abs() * e[0] * e[1] + hs[2].abs() * e[0] * e[2] + hs[4].abs() * e[1] * e[2]));
         let cubic = 2.0 / (r * r * r) * h * h * h * t.abs_smooth + 1.5 / r * h * t.abs_far;
         // m(c + d) − m(c) − u·d lies in [0, prior_rem] (convexity of the norm).
-        let prior_rem = if dist > h {
-            (2.0 * h).min(h * h / (2.0 * (dist - h)))
-        } else {
-            2.0 * h
-        };
+        let prior_rem = if dist > h { (2.0 * h).min(h * h / (2.0 * (dist - h))) } else { 2.0 * h };
         let centre_value = self.prior.value(centre) + t.value;
         let margin = self.margin();
         Bounds {
@@ -164,14 +153,9 @@ impl WithSimd for ValuesOp<'_> {
                 let dx = simd.sub_f64s(px, xc);
                 let dy = simd.sub_f64s(py, yc);
                 let dz = simd.sub_f64s(pz, zc);
-                let r2 =
-                    simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
+                let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
                 let s = simd.min_f64s(simd.mul_f64s(simd.sqrt_f64s(r2), inv_r), one);
-                let k = simd.mul_add_f64s(
-                    simd.mul_f64s(s, s),
-                    simd.mul_add_f64s(two, s, minus_three),
-                    one,
-                );
+                let k = simd.mul_add_f64s(simd.mul_f64s(s, s), simd.mul_add_f64s(two, s, minus_three), one);
                 acc = simd.mul_add_f64s(ai, k, acc);
             }
             *o = ev.prior.value(*x) + simd.reduce_sum_f64s(acc);
@@ -209,8 +193,7 @@ impl WithSimd for GradientsOp<'_> {
                 let dx = simd.sub_f64s(px, xc);
                 let dy = simd.sub_f64s(py, yc);
                 let dz = simd.sub_f64s(pz, zc);
-                let r2 =
-                    simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
+                let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
                 let s = simd.min_f64s(simd.mul_f64s(simd.sqrt_f64s(r2), inv_r), one);
                 // (6/R²)(s − 1) vanishes beyond the support because s is clamped at 1.
                 let f = simd.mul_f64s(ai, simd.mul_f64s(c6, simd.sub_f64s(s, one)));
@@ -219,11 +202,7 @@ impl WithSimd for GradientsOp<'_> {
                 gz = simd.mul_add_f64s(f, dz, gz);
             }
             let u = ev.prior.gradient(*x);
-            *o = [
-                u[0] + simd.reduce_sum_f64s(gx),
-                u[1] + simd.reduce_sum_f64s(gy),
-                u[2] + simd.reduce_sum_f64s(gz),
-            ];
+            *o = [u[0] + simd.reduce_sum_f64s(gx), u[1] + simd.reduce_sum_f64s(gy), u[2] + simd.reduce_sum_f64s(gz)];
         }
     }
 }
@@ -269,8 +248,7 @@ impl WithSimd for TaylorOp<'_> {
         let pz = simd.splat_f64s(self.c[2]);
         let mut val = zero;
         let (mut gx, mut gy, mut gz) = (zero, zero, zero);
-        let (mut hxx, mut hxy, mut hxz, mut hyy, mut hyz, mut hzz) =
-            (zero, zero, zero, zero, zero, zero);
+        let (mut hxx, mut hxy, mut hxz, mut hyy, mut hyz, mut hzz) = (zero, zero, zero, zero, zero, zero);
         let (mut smooth, mut far) = (zero, zero);
         for ((((&xc, &yc), &zc), &ai), &bi) in cx.iter().zip(cy).zip(cz).zip(al).zip(ab) {
             let dx = simd.sub_f64s(px, xc);
@@ -279,11 +257,7 @@ impl WithSimd for TaylorOp<'_> {
             let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
             let r = simd.sqrt_f64s(r2);
             let s = simd.min_f64s(simd.mul_f64s(r, inv_r), one);
-            let k = simd.mul_add_f64s(
-                simd.mul_f64s(s, s),
-                simd.mul_add_f64s(two, s, minus_three),
-                one,
-            );
+            let k = simd.mul_add_f64s(simd.mul_f64s(s, s), simd.mul_add_f64s(two, s, minus_three), one);
             val = simd.mul_add_f64s(ai, k, val);
             // Far: the support boundary may cross the block, where the Taylor model fails.
             let is_far = simd.greater_than_or_equal_f64s(r, reach);
@@ -307,11 +281,7 @@ impl WithSimd for TaylorOp<'_> {
         }
         Taylor {
             value: simd.reduce_sum_f64s(val),
-            grad: [
-                simd.reduce_sum_f64s(gx),
-                simd.reduce_sum_f64s(gy),
-                simd.reduce_sum_f64s(gz),
-            ],
+            grad: [simd.reduce_sum_f64s(gx), simd.reduce_sum_f64s(gy), simd.reduce_sum_f64s(gz)],
             hess: [
                 simd.reduce_sum_f64s(hxx),
                 simd.reduce_sum_f64s(hxy),

@@ -70,25 +70,16 @@ impl GpConfig {
         if !self.noise_var.is_finite() || self.noise_var < 0.0 {
             return Err(ShapeError::InvalidNoise(self.noise_var));
         }
-        for (what, value) in [
-            ("jitter", self.jitter),
-            ("merge spacing", self.merge_spacing_m),
-        ] {
+        for (what, value) in [("jitter", self.jitter), ("merge spacing", self.merge_spacing_m)] {
             if !value.is_finite() || value < 0.0 {
                 return Err(ShapeError::InvalidParameter { what, value });
             }
         }
         if self.noise_var + self.jitter <= 0.0 {
-            return Err(ShapeError::InvalidParameter {
-                what: "noise variance + jitter",
-                value: 0.0,
-            });
+            return Err(ShapeError::InvalidParameter { what: "noise variance + jitter", value: 0.0 });
         }
         if self.max_contacts == 0 {
-            return Err(ShapeError::InvalidParameter {
-                what: "contact cap",
-                value: 0.0,
-            });
+            return Err(ShapeError::InvalidParameter { what: "contact cap", value: 0.0 });
         }
         ThinPlate::new(self.kernel_radius_m)
     }
@@ -243,9 +234,7 @@ impl GpSurface {
         Ok(if report.added == 1 {
             AddOutcome::Added
         } else {
-            AddOutcome::Merged {
-                into: self.nearest_within_spacing(p).unwrap_or(0),
-            }
+            AddOutcome::Merged { into: self.nearest_within_spacing(p).unwrap_or(0) }
         })
     }
 
@@ -257,18 +246,10 @@ impl GpSurface {
         let spacing = self.config.merge_spacing_m;
         for (idx, &p) in batch.iter().enumerate() {
             if !is_finite3(p) {
-                report.rejected.push((
-                    idx,
-                    ShapeError::NonFinite {
-                        what: "contact",
-                        value: p,
-                    },
-                ));
+                report.rejected.push((idx, ShapeError::NonFinite { what: "contact", value: p }));
                 continue;
             }
-            if self.nearest_within_spacing(p).is_some()
-                || accepted.iter().any(|(_, q)| distance(p, *q) < spacing)
-            {
+            if self.nearest_within_spacing(p).is_some() || accepted.iter().any(|(_, q)| distance(p, *q) < spacing) {
                 report.merged += 1;
                 continue;
             }
@@ -332,10 +313,7 @@ impl GpSurface {
         let new_cap = n.max(2 * cap).max(64);
         let old = self.len();
         let mut grown = Mat::<f64>::zeros(new_cap, new_cap);
-        grown
-            .as_mut()
-            .submatrix_mut(0, 0, old, old)
-            .copy_from(self.chol.as_ref().submatrix(0, 0, old, old));
+        grown.as_mut().submatrix_mut(0, 0, old, old).copy_from(self.chol.as_ref().submatrix(0, 0, old, old));
         self.chol = grown;
     }
 
@@ -349,11 +327,7 @@ impl GpSurface {
         // W = L11⁻¹ K12 (n × b): the new rows of the factor, transposed.
         let mut w = Mat::<f64>::from_fn(n, b, |i, j| kernel.between(self.points[i], new[j]));
         if n > 0 {
-            let par = if n * b > 64 * 64 {
-                Par::rayon(0)
-            } else {
-                Par::Seq
-            };
+            let par = if n * b > 64 * 64 { Par::rayon(0) } else { Par::Seq };
             faer::linalg::triangular_solve::solve_lower_triangular_in_place(
                 self.chol.as_ref().submatrix(0, 0, n, n),
                 w.as_mut(),
@@ -361,18 +335,9 @@ impl GpSurface {
             );
         }
         // Schur complement S = K22 + dI − WᵀW.
-        let mut s = Mat::<f64>::from_fn(b, b, |i, j| {
-            kernel.between(new[i], new[j]) + if i == j { diag } else { 0.0 }
-        });
+        let mut s = Mat::<f64>::from_fn(b, b, |i, j| kernel.between(new[i], new[j]) + if i == j { diag } else { 0.0 });
         if n > 0 {
-            faer::linalg::matmul::matmul(
-                s.as_mut(),
-                faer::Accum::Add,
-                w.transpose(),
-                w.as_ref(),
-                -1.0,
-                Par::Seq,
-            );
+            faer::linalg::matmul::matmul(s.as_mut(), faer::Accum::Add, w.transpose(), w.as_ref(), -1.0, Par::Seq);
         }
         let l22 = factor_small_or_faer(&s, new, diag)?;
         // Commit: rows n..n+b.
@@ -399,10 +364,7 @@ impl GpSurface {
     /// Removes the contact at `index` (O(N²)).
     pub fn remove(&mut self, index: usize) -> Result<(), ShapeError> {
         if index >= self.len() {
-            return Err(ShapeError::NoSuchContact {
-                index,
-                count: self.len(),
-            });
+            return Err(ShapeError::NoSuchContact { index, count: self.len() });
         }
         self.remove_unrefreshed(index);
         self.refresh_weights();
@@ -459,17 +421,9 @@ impl GpSurface {
         let mut rhs = Mat::<f64>::from_fn(n, 1, |i, _| -self.prior.value(self.points[i]));
         if n > 0 {
             let l = self.chol.as_ref().submatrix(0, 0, n, n);
-            faer::linalg::triangular_solve::solve_lower_triangular_in_place(
-                l,
-                rhs.as_mut(),
-                Par::Seq,
-            );
+            faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, rhs.as_mut(), Par::Seq);
             self.z = (0..n).map(|i| rhs[(i, 0)]).collect();
-            faer::linalg::triangular_solve::solve_upper_triangular_in_place(
-                l.transpose(),
-                rhs.as_mut(),
-                Par::Seq,
-            );
+            faer::linalg::triangular_solve::solve_upper_triangular_in_place(l.transpose(), rhs.as_mut(), Par::Seq);
         } else {
             self.z.clear();
         }
@@ -511,22 +465,14 @@ impl GpSurface {
         let kernel = self.kernel;
         let points = &self.points;
         let mut buf = vec![0.0; n * xs.len()];
-        buf.par_chunks_mut(n)
-            .zip(xs.par_iter())
-            .for_each(|(col, x)| {
-                for (c, p) in col.iter_mut().zip(points) {
-                    *c = kernel.between(*x, *p);
-                }
-            });
+        buf.par_chunks_mut(n).zip(xs.par_iter()).for_each(|(col, x)| {
+            for (c, p) in col.iter_mut().zip(points) {
+                *c = kernel.between(*x, *p);
+            }
+        });
         let mut ks = faer::MatMut::from_column_major_slice_mut(&mut buf, n, xs.len());
-        faer::linalg::triangular_solve::solve_lower_triangular_in_place(
-            self.factor(),
-            ks.as_mut(),
-            Par::rayon(0),
-        );
-        buf.par_chunks(n)
-            .map(|col| (1.0 - col.iter().map(|w| w * w).sum::<f64>()).max(0.0))
-            .collect()
+        faer::linalg::triangular_solve::solve_lower_triangular_in_place(self.factor(), ks.as_mut(), Par::rayon(0));
+        buf.par_chunks(n).map(|col| (1.0 - col.iter().map(|w| w * w).sum::<f64>()).max(0.0)).collect()
     }
 }
 
@@ -536,20 +482,11 @@ fn factor_small_or_faer(s: &Mat<f64>, new: &[[f64; 3]], diag: f64) -> Result<Mat
     // A pivot below this is rounding noise: the point is (numerically) already explained.
     let min_pivot_sq = 0.5 * diag;
     if b > SMALL_BLOCK {
-        let llt = s
-            .as_ref()
-            .llt(Side::Lower)
-            .map_err(|_| ShapeError::IllConditioned {
-                point: new[0],
-                pivot: 0.0,
-            })?;
+        let llt = s.as_ref().llt(Side::Lower).map_err(|_| ShapeError::IllConditioned { point: new[0], pivot: 0.0 })?;
         let l = llt.L().to_owned();
         for j in 0..b {
             if l[(j, j)] * l[(j, j)] < min_pivot_sq {
-                return Err(ShapeError::IllConditioned {
-                    point: new[j],
-                    pivot: l[(j, j)],
-                });
+                return Err(ShapeError::IllConditioned { point: new[j], pivot: l[(j, j)] });
             }
         }
         return Ok(l);
@@ -561,10 +498,7 @@ fn factor_small_or_faer(s: &Mat<f64>, new: &[[f64; 3]], diag: f64) -> Result<Mat
             d -= l[(j, k)] * l[(j, k)];
         }
         if d.is_nan() || d < min_pivot_sq {
-            return Err(ShapeError::IllConditioned {
-                point: new[j],
-                pivot: d.max(0.0).sqrt(),
-            });
+            return Err(ShapeError::IllConditioned { point: new[j], pivot: d.max(0.0).sqrt() });
         }
         let d = d.sqrt();
         l[(j, j)] = d;

@@ -17,22 +17,13 @@ pub struct Bounds3 {
 impl Bounds3 {
     pub fn new(min_m: [f64; 3], max_m: [f64; 3]) -> Result<Self, ShapeError> {
         if !is_finite3(min_m) {
-            return Err(ShapeError::NonFinite {
-                what: "bounds minimum",
-                value: min_m,
-            });
+            return Err(ShapeError::NonFinite { what: "bounds minimum", value: min_m });
         }
         if !is_finite3(max_m) {
-            return Err(ShapeError::NonFinite {
-                what: "bounds maximum",
-                value: max_m,
-            });
+            return Err(ShapeError::NonFinite { what: "bounds maximum", value: max_m });
         }
         if (0..3).any(|a| max_m[a] <= min_m[a]) {
-            return Err(ShapeError::InvalidBounds {
-                min: min_m,
-                max: max_m,
-            });
+            return Err(ShapeError::InvalidBounds { min: min_m, max: max_m });
         }
         Ok(Self { min_m, max_m })
     }
@@ -44,11 +35,7 @@ impl Bounds3 {
 
     #[must_use]
     pub fn size_m(&self) -> [f64; 3] {
-        [
-            self.max_m[0] - self.min_m[0],
-            self.max_m[1] - self.min_m[1],
-            self.max_m[2] - self.min_m[2],
-        ]
+        [self.max_m[0] - self.min_m[0], self.max_m[1] - self.min_m[1], self.max_m[2] - self.min_m[2]]
     }
 }
 
@@ -78,11 +65,7 @@ impl GridSpec {
         let size = bounds.size_m();
         #[allow(clippy::cast_precision_loss)]
         let spacing = [0, 1, 2].map(|a| size[a] / (dims[a] - 1) as f64);
-        Ok(Self {
-            bounds,
-            dims,
-            spacing,
-        })
+        Ok(Self { bounds, dims, spacing })
     }
 
     #[must_use]
@@ -117,11 +100,7 @@ impl GridSpec {
     #[allow(clippy::cast_precision_loss)]
     pub fn point(&self, i: usize, j: usize, k: usize) -> [f64; 3] {
         let min = self.bounds.min_m;
-        [
-            min[0] + i as f64 * self.spacing[0],
-            min[1] + j as f64 * self.spacing[1],
-            min[2] + k as f64 * self.spacing[2],
-        ]
+        [min[0] + i as f64 * self.spacing[0], min[1] + j as f64 * self.spacing[1], min[2] + k as f64 * self.spacing[2]]
     }
 
     /// (i, j, k) of a linear index.

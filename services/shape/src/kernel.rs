@@ -19,10 +19,7 @@ impl ThinPlate {
         if !radius_m.is_finite() || radius_m <= 0.0 {
             return Err(ShapeError::InvalidKernelRadius(radius_m));
         }
-        Ok(Self {
-            radius_m,
-            inv_radius: 1.0 / radius_m,
-        })
+        Ok(Self { radius_m, inv_radius: 1.0 / radius_m })
     }
 
     #[must_use]
@@ -123,11 +120,7 @@ mod tests {
                 ap[axis] += h;
                 am[axis] -= h;
                 let fd = (k.between(ap, b) - k.between(am, b)) / (2.0 * h);
-                assert!(
-                    (fd - g[axis]).abs() < 1e-6,
-                    "axis {axis}: {fd} vs {}",
-                    g[axis]
-                );
+                assert!((fd - g[axis]).abs() < 1e-6, "axis {axis}: {fd} vs {}", g[axis]);
             }
             max_slope = max_slope.max(norm(g));
         }
@@ -137,10 +130,7 @@ mod tests {
     #[test]
     fn rejects_bad_radius() {
         for r in [0.0, -1.0, f64::NAN, f64::INFINITY] {
-            assert!(matches!(
-                ThinPlate::new(r),
-                Err(ShapeError::InvalidKernelRadius(_))
-            ));
+            assert!(matches!(ThinPlate::new(r), Err(ShapeError::InvalidKernelRadius(_))));
         }
     }
 }

@@ -21,28 +21,13 @@ const fn corner_offset(c: usize) -> [usize; 3] {
 }
 
 /// The 12 cell edges as (lower corner, axis).
-const EDGES: [(usize, usize); 12] = [
-    (0, 0),
-    (2, 0),
-    (4, 0),
-    (6, 0),
-    (0, 1),
-    (1, 1),
-    (4, 1),
-    (5, 1),
-    (0, 2),
-    (1, 2),
-    (2, 2),
-    (3, 2),
-];
+const EDGES: [(usize, usize); 12] =
+    [(0, 0), (2, 0), (4, 0), (6, 0), (0, 1), (1, 1), (4, 1), (5, 1), (0, 2), (1, 2), (2, 2), (3, 2)];
 
 fn edge_between(a: usize, b: usize) -> usize {
     let (lo, hi) = if a < b { (a, b) } else { (b, a) };
     let axis = (hi ^ lo).trailing_zeros() as usize;
-    EDGES
-        .iter()
-        .position(|&(c, ax)| c == lo && ax == axis)
-        .unwrap_or(usize::MAX)
+    EDGES.iter().position(|&(c, ax)| c == lo && ax == axis).unwrap_or(usize::MAX)
 }
 
 fn edge_midpoint(e: usize) -> [f64; 3] {
@@ -53,11 +38,7 @@ fn edge_midpoint(e: usize) -> [f64; 3] {
 }
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -85,17 +66,12 @@ fn triangulate_case(case: usize) -> Vec<[u8; 3]> {
             let cycle = [corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)];
             let mut normal = [0.0; 3];
             normal[axis] = if side == 1 { 1.0 } else { -1.0 };
-            let crossings: Vec<usize> = (0..4)
-                .filter(|&q| inside(cycle[q]) != inside(cycle[(q + 1) % 4]))
-                .collect();
+            let crossings: Vec<usize> = (0..4).filter(|&q| inside(cycle[q]) != inside(cycle[(q + 1) % 4])).collect();
             let mut segments: Vec<(usize, usize, usize)> = Vec::new(); // (edge, edge, inside corner)
             let face_edge = |q: usize| edge_between(cycle[q], cycle[(q + 1) % 4]);
             match crossings.len() {
                 2 => {
-                    let c = (0..4)
-                        .map(|q| cycle[q])
-                        .find(|&c| inside(c))
-                        .unwrap_or(cycle[0]);
+                    let c = (0..4).map(|q| cycle[q]).find(|&c| inside(c)).unwrap_or(cycle[0]);
                     segments.push((face_edge(crossings[0]), face_edge(crossings[1]), c));
                 }
                 4 => {
@@ -111,11 +87,7 @@ fn triangulate_case(case: usize) -> Vec<[u8; 3]> {
                 let (pa, pb) = (edge_midpoint(a), edge_midpoint(b));
                 let pc = corner_offset(c).map(|x| x as f64);
                 // Inside corner on the right of a → b seen from outside the face.
-                let (from, to) = if dot(cross(sub(pb, pa), sub(pc, pa)), normal) < 0.0 {
-                    (a, b)
-                } else {
-                    (b, a)
-                };
+                let (from, to) = if dot(cross(sub(pb, pa), sub(pc, pa)), normal) < 0.0 { (a, b) } else { (b, a) };
                 next[from] = to;
             }
         }
@@ -136,11 +108,7 @@ fn triangulate_case(case: usize) -> Vec<[u8; 3]> {
         }
         for i in 1..loop_edges.len().saturating_sub(1) {
             #[allow(clippy::cast_possible_truncation)]
-            triangles.push([
-                loop_edges[0] as u8,
-                loop_edges[i] as u8,
-                loop_edges[i + 1] as u8,
-            ]);
+            triangles.push([loop_edges[0] as u8, loop_edges[i] as u8, loop_edges[i + 1] as u8]);
         }
     }
     triangles

@@ -44,18 +44,12 @@ impl Mesh {
         let [a, b, c] = self.triangles[t].map(|i| self.vertices[i as usize]);
         let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
         let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ]
+        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
     }
 
     #[must_use]
     pub fn area_m2(&self) -> f64 {
-        (0..self.triangles.len())
-            .map(|t| 0.5 * crate::kernel::norm(self.face_normal(t)))
-            .sum()
+        (0..self.triangles.len()).map(|t| 0.5 * crate::kernel::norm(self.face_normal(t))).sum()
     }
 }
 
@@ -74,10 +68,7 @@ pub fn topology(triangles: &[[u32; 3]]) -> Topology {
             }
         }
     }
-    let mut topo = Topology {
-        edges: edges.len(),
-        ..Topology::default()
-    };
+    let mut topo = Topology { edges: edges.len(), ..Topology::default() };
     for (uses, forward) in edges.values() {
         match uses {
             1 => topo.boundary_edges += 1,

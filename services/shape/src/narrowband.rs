@@ -42,10 +42,7 @@ impl ActiveCells {
     #[must_use]
     pub fn all(grid: &GridSpec) -> Self {
         let blocks = grid.cells().map(|c| c.div_ceil(FINE));
-        Self {
-            blocks,
-            active: vec![true; blocks[0] * blocks[1] * blocks[2]],
-        }
+        Self { blocks, active: vec![true; blocks[0] * blocks[1] * blocks[2]] }
     }
 
     #[inline]
@@ -84,18 +81,16 @@ const CHUNK: usize = 256;
 
 fn evaluate_indices(ev: &FieldEvaluator, grid: &GridSpec, indices: &[usize], values: &mut [f64]) {
     let mut out = vec![0.0; indices.len()];
-    out.par_chunks_mut(CHUNK)
-        .zip(indices.par_chunks(CHUNK))
-        .for_each(|(o, idx)| {
-            let pts: Vec<[f64; 3]> = idx
-                .iter()
-                .map(|&n| {
-                    let [i, j, k] = grid.coords(n);
-                    grid.point(i, j, k)
-                })
-                .collect();
-            ev.values(&pts, o);
-        });
+    out.par_chunks_mut(CHUNK).zip(indices.par_chunks(CHUNK)).for_each(|(o, idx)| {
+        let pts: Vec<[f64; 3]> = idx
+            .iter()
+            .map(|&n| {
+                let [i, j, k] = grid.coords(n);
+                grid.point(i, j, k)
+            })
+            .collect();
+        ev.values(&pts, o);
+    });
     for (&n, v) in indices.iter().zip(out) {
         values[n] = v;
     }
@@ -110,10 +105,7 @@ pub fn sample_dense(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField {
     SampledField {
         values,
         active: ActiveCells::all(grid),
-        stats: SamplingStats {
-            points_evaluated: grid.len(),
-            ..SamplingStats::default()
-        },
+        stats: SamplingStats { points_evaluated: grid.len(), ..SamplingStats::default() },
     }
 }
 
@@ -129,11 +121,7 @@ fn block_cells(grid: &GridSpec, b: [usize; 3], size: usize) -> ([usize; 3], [usi
 fn may_cross(ev: &FieldEvaluator, grid: &GridSpec, lo: [usize; 3], hi: [usize; 3]) -> bool {
     let a = grid.point(lo[0], lo[1], lo[2]);
     let b = grid.point(hi[0], hi[1], hi[2]);
-    let centre = [
-        0.5 * (a[0] + b[0]),
-        0.5 * (a[1] + b[1]),
-        0.5 * (a[2] + b[2]),
-    ];
+    let centre = [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2])];
     // A hair wider than the samples' box: the grid points are computed with rounding.
     let half = [0, 1, 2].map(|i| 0.5 * (b[i] - a[i]) * (1.0 + 1e-12) + 1e-15);
     let bounds = ev.block_bounds(centre, half);
@@ -146,9 +134,8 @@ pub fn sample_narrow_band(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField 
     let cells = grid.cells();
     let nc = cells.map(|c| c.div_ceil(COARSE));
     let nf = cells.map(|c| c.div_ceil(FINE));
-    let coarse: Vec<[usize; 3]> = (0..nc[2])
-        .flat_map(|k| (0..nc[1]).flat_map(move |j| (0..nc[0]).map(move |i| [i, j, k])))
-        .collect();
+    let coarse: Vec<[usize; 3]> =
+        (0..nc[2]).flat_map(|k| (0..nc[1]).flat_map(move |j| (0..nc[0]).map(move |i| [i, j, k]))).collect();
     let unresolved: Vec<[usize; 3]> = coarse
         .par_iter()
         .filter(|b| {
@@ -162,9 +149,7 @@ pub fn sample_narrow_band(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField 
         .iter()
         .flat_map(|b| {
             (0..per).flat_map(move |dk| {
-                (0..per).flat_map(move |dj| {
-                    (0..per).map(move |di| [b[0] * per + di, b[1] * per + dj, b[2] * per + dk])
-                })
+                (0..per).flat_map(move |dj| (0..per).map(move |di| [b[0] * per + di, b[1] * per + dj, b[2] * per + dk]))
             })
         })
         .filter(|f| (0..3).all(|a| f[a] < nf[a]))
@@ -190,11 +175,7 @@ pub fn sample_narrow_band(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField 
             }
         }
     }
-    let indices: Vec<usize> = needed
-        .iter()
-        .enumerate()
-        .filter_map(|(n, &x)| x.then_some(n))
-        .collect();
+    let indices: Vec<usize> = needed.iter().enumerate().filter_map(|(n, &x)| x.then_some(n)).collect();
     let mut values = vec![f64::NAN; grid.len()];
     evaluate_indices(ev, grid, &indices, &mut values);
     SampledField {

@@ -8,10 +8,7 @@ use crate::{mesh::Mesh, variance::ColourMap};
 pub fn write_ply<W: Write>(out: &mut W, mesh: &Mesh, colours: &ColourMap) -> std::io::Result<()> {
     writeln!(out, "ply")?;
     writeln!(out, "format ascii 1.0")?;
-    writeln!(
-        out,
-        "comment GP implicit surface; variance of the normalised kernel (k(0) = 1)"
-    )?;
+    writeln!(out, "comment GP implicit surface; variance of the normalised kernel (k(0) = 1)")?;
     writeln!(out, "element vertex {}", mesh.vertices.len())?;
     for p in ["x", "y", "z", "nx", "ny", "nz", "variance"] {
         writeln!(out, "property float {p}")?;
@@ -29,13 +26,7 @@ pub fn write_ply<W: Write>(out: &mut W, mesh: &Mesh, colours: &ColourMap) -> std
         writeln!(
             out,
             "{} {} {} {} {} {} {:e} {r} {g} {b}",
-            v[0] as f32,
-            v[1] as f32,
-            v[2] as f32,
-            n[0] as f32,
-            n[1] as f32,
-            n[2] as f32,
-            var as f32
+            v[0] as f32, v[1] as f32, v[2] as f32, n[0] as f32, n[1] as f32, n[2] as f32, var as f32
         )?;
     }
     for t in &mesh.triangles {

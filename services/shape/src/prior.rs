@@ -15,10 +15,7 @@ pub struct SpherePrior {
 impl SpherePrior {
     pub fn new(center_m: [f64; 3], radius_m: f64) -> Result<Self, ShapeError> {
         if !is_finite3(center_m) {
-            return Err(ShapeError::NonFinite {
-                what: "prior centre",
-                value: center_m,
-            });
+            return Err(ShapeError::NonFinite { what: "prior centre", value: center_m });
         }
         if !radius_m.is_finite() || radius_m <= 0.0 {
             return Err(ShapeError::InvalidPriorRadius(radius_m));
@@ -38,10 +35,6 @@ impl SpherePrior {
     pub fn gradient(&self, x: [f64; 3]) -> [f64; 3] {
         let d = sub(x, self.center_m);
         let n = norm(d);
-        if n > 0.0 {
-            [d[0] / n, d[1] / n, d[2] / n]
-        } else {
-            [0.0; 3]
-        }
+        if n > 0.0 { [d[0] / n, d[1] / n, d[2] / n] } else { [0.0; 3] }
     }
 }

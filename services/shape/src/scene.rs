@@ -26,14 +26,7 @@ impl BoxObject {
     #[must_use]
     pub fn paper_o1(footprint_center_xy: [f64; 2], table_z: f64) -> Self {
         let half = [0.155 / 2.0, 0.055 / 2.0, 0.0825 / 2.0];
-        Self {
-            center_m: [
-                footprint_center_xy[0],
-                footprint_center_xy[1],
-                table_z + half[2],
-            ],
-            half_extent_m: half,
-        }
+        Self { center_m: [footprint_center_xy[0], footprint_center_xy[1], table_z + half[2]], half_extent_m: half }
     }
 
     #[must_use]
@@ -61,10 +54,7 @@ impl BoxObject {
     pub fn sample_touchable(&self, n: usize, seed: u64) -> Vec<[f64; 3]> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let faces = self.faces();
-        let areas: Vec<f64> = faces
-            .iter()
-            .map(|(_, u, v)| crate::kernel::norm(*u) * crate::kernel::norm(*v))
-            .collect();
+        let areas: Vec<f64> = faces.iter().map(|(_, u, v)| crate::kernel::norm(*u) * crate::kernel::norm(*v)).collect();
         let total: f64 = areas.iter().sum();
         (0..n)
             .map(|_| {
@@ -128,17 +118,12 @@ pub fn chamfer_to_box(mesh: &Mesh, object: &BoxObject, samples: usize, seed: u64
         .filter(|t| (t[0][2] + t[1][2] + t[2][2]) / 3.0 >= table)
         .collect();
     if tris.is_empty() {
-        return Chamfer {
-            mesh_to_truth_m: f64::INFINITY,
-            truth_to_mesh_m: f64::INFINITY,
-        };
+        return Chamfer { mesh_to_truth_m: f64::INFINITY, truth_to_mesh_m: f64::INFINITY };
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     // Mesh → truth: area-weighted samples on the clipped mesh.
-    let areas: Vec<f64> = tris
-        .iter()
-        .map(|t| 0.5 * crate::kernel::norm(cross(sub(t[1], t[0]), sub(t[2], t[0]))))
-        .collect();
+    let areas: Vec<f64> =
+        tris.iter().map(|t| 0.5 * crate::kernel::norm(cross(sub(t[1], t[0]), sub(t[2], t[0])))).collect();
     let mut cumulative = Vec::with_capacity(areas.len());
     let mut acc = 0.0;
     for a in &areas {
@@ -148,9 +133,7 @@ pub fn chamfer_to_box(mesh: &Mesh, object: &BoxObject, samples: usize, seed: u64
     let mut m2t = 0.0;
     for _ in 0..samples {
         let pick = rng.random::<f64>() * acc;
-        let t = tris[cumulative
-            .partition_point(|c| *c < pick)
-            .min(tris.len() - 1)];
+        let t = tris[cumulative.partition_point(|c| *c < pick).min(tris.len() - 1)];
         let (mut a, mut b) = (rng.random::<f64>(), rng.random::<f64>());
         if a + b > 1.0 {
             a = 1.0 - a;
@@ -165,10 +148,7 @@ pub fn chamfer_to_box(mesh: &Mesh, object: &BoxObject, samples: usize, seed: u64
     let t2m: f64 = truth.iter().map(|p| index.distance(*p)).sum();
     #[allow(clippy::cast_precision_loss)]
     let n = samples as f64;
-    Chamfer {
-        mesh_to_truth_m: m2t / n,
-        truth_to_mesh_m: t2m / n,
-    }
+    Chamfer { mesh_to_truth_m: m2t / n, truth_to_mesh_m: t2m / n }
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -176,11 +156,7 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 }
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 /// Exact distance from a point to a triangle (Ericson's region tests).
@@ -238,11 +214,7 @@ struct TriangleIndex<'a> {
 }
 
 impl<'a> TriangleIndex<'a> {
-    #[allow(
-        clippy::cast_possible_truncation,
-        clippy::cast_sign_loss,
-        clippy::cast_precision_loss
-    )]
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
     fn new(tris: &'a [[[f64; 3]; 3]], cell: f64) -> Self {
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];
@@ -256,13 +228,10 @@ impl<'a> TriangleIndex<'a> {
         }
         let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell).floor() as usize + 1).min(512));
         let mut bins = vec![Vec::new(); dims[0] * dims[1] * dims[2]];
-        let bin_of =
-            |x: f64, a: usize| (((x - lo[a]) / cell).floor().max(0.0) as usize).min(dims[a] - 1);
+        let bin_of = |x: f64, a: usize| (((x - lo[a]) / cell).floor().max(0.0) as usize).min(dims[a] - 1);
         for (n, t) in tris.iter().enumerate() {
-            let b0 =
-                [0, 1, 2].map(|a| bin_of(t.iter().map(|v| v[a]).fold(f64::INFINITY, f64::min), a));
-            let b1 = [0, 1, 2]
-                .map(|a| bin_of(t.iter().map(|v| v[a]).fold(f64::NEG_INFINITY, f64::max), a));
+            let b0 = [0, 1, 2].map(|a| bin_of(t.iter().map(|v| v[a]).fold(f64::INFINITY, f64::min), a));
+            let b1 = [0, 1, 2].map(|a| bin_of(t.iter().map(|v| v[a]).fold(f64::NEG_INFINITY, f64::max), a));
             for k in b0[2]..=b1[2] {
                 for j in b0[1]..=b1[1] {
                     for i in b0[0]..=b1[0] {
@@ -271,13 +240,7 @@ impl<'a> TriangleIndex<'a> {
                 }
             }
         }
-        Self {
-            tris,
-            origin: lo,
-            cell,
-            dims,
-            bins,
-        }
+        Self { tris, origin: lo, cell, dims, bins }
     }
 
     #[allow(

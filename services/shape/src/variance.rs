@@ -34,10 +34,7 @@ pub struct ColourMap {
 
 impl Default for ColourMap {
     fn default() -> Self {
-        Self {
-            low: 1e-5,
-            high: 1.0,
-        }
+        Self { low: 1e-5, high: 1.0 }
     }
 }
 

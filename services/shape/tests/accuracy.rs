@@ -4,8 +4,7 @@
 //! the half space above the table).
 
 use teleop_shape::{
-    GpSurface, GridSpec, Sampling, VarianceMode, bench::BenchScene, mc::McWorkspace, reconstruct,
-    scene::chamfer_to_box,
+    GpSurface, GridSpec, Sampling, VarianceMode, bench::BenchScene, mc::McWorkspace, reconstruct, scene::chamfer_to_box,
 };
 
 fn chamfer_mm(n: usize, seed: u64) -> f64 {
@@ -15,13 +14,7 @@ fn chamfer_mm(n: usize, seed: u64) -> f64 {
     let report = gp.add_batch(&scene.contacts(n, seed));
     assert_eq!(report.added, n);
     let mut ws = McWorkspace::default();
-    let rec = reconstruct(
-        &gp,
-        &grid,
-        Sampling::NarrowBand,
-        VarianceMode::Skip,
-        &mut ws,
-    );
+    let rec = reconstruct(&gp, &grid, Sampling::NarrowBand, VarianceMode::Skip, &mut ws);
     let c = chamfer_to_box(&rec.mesh, &scene.object, 20_000, seed);
     eprintln!(
         "N = {n}, seed {seed}: chamfer {:.2} mm (mesh→box {:.2}, box→mesh {:.2}), {} vertices",

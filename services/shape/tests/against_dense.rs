@@ -4,18 +4,12 @@ use faer::{Mat, linalg::solvers::Solve};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use teleop_shape::{
-    Bounds3, CapPolicy, GpConfig, GpSurface, GridSpec, Sampling, SpherePrior, VarianceMode,
-    eval::FieldEvaluator, mc::McWorkspace, reconstruct, scene::BoxObject,
+    Bounds3, CapPolicy, GpConfig, GpSurface, GridSpec, Sampling, SpherePrior, VarianceMode, eval::FieldEvaluator,
+    mc::McWorkspace, reconstruct, scene::BoxObject,
 };
 
 fn config(r: f64, noise: f64) -> GpConfig {
-    GpConfig {
-        kernel_radius_m: r,
-        noise_var: noise,
-        jitter: 0.0,
-        merge_spacing_m: 0.0,
-        ..GpConfig::default()
-    }
+    GpConfig { kernel_radius_m: r, noise_var: noise, jitter: 0.0, merge_spacing_m: 0.0, ..GpConfig::default() }
 }
 
 fn k(r_m: f64, d: f64) -> f64 {
@@ -28,35 +22,22 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 /// Equations (1) and (2) by the book: build K + σ²I, solve with a full LU.
-fn dense_posterior(
-    x: &[[f64; 3]],
-    prior: &SpherePrior,
-    r: f64,
-    noise: f64,
-    at: &[[f64; 3]],
-) -> (Vec<f64>, Vec<f64>) {
+fn dense_posterior(x: &[[f64; 3]], prior: &SpherePrior, r: f64, noise: f64, at: &[[f64; 3]]) -> (Vec<f64>, Vec<f64>) {
     let n = x.len();
-    let kxx = Mat::<f64>::from_fn(n, n, |i, j| {
-        k(r, dist(x[i], x[j])) + if i == j { noise } else { 0.0 }
-    });
+    let kxx = Mat::<f64>::from_fn(n, n, |i, j| k(r, dist(x[i], x[j])) + if i == j { noise } else { 0.0 });
     let lu = kxx.partial_piv_lu();
     let resid = Mat::<f64>::from_fn(n, 1, |i, _| 0.0 - prior.value(x[i]));
     let w = lu.solve(&resid);
     let ks = Mat::<f64>::from_fn(n, at.len(), |i, j| k(r, dist(x[i], at[j])));
     let sol = lu.solve(&ks);
-    let mean = (0..at.len())
-        .map(|j| prior.value(at[j]) + (0..n).map(|i| ks[(i, j)] * w[(i, 0)]).sum::<f64>())
-        .collect();
-    let var = (0..at.len())
-        .map(|j| 1.0 - (0..n).map(|i| ks[(i, j)] * sol[(i, j)]).sum::<f64>())
-        .collect();
+    let mean =
+        (0..at.len()).map(|j| prior.value(at[j]) + (0..n).map(|i| ks[(i, j)] * w[(i, 0)]).sum::<f64>()).collect();
+    let var = (0..at.len()).map(|j| 1.0 - (0..n).map(|i| ks[(i, j)] * sol[(i, j)]).sum::<f64>()).collect();
     (mean, var)
 }
 
 fn random_points(rng: &mut ChaCha8Rng, n: usize, lo: [f64; 3], hi: [f64; 3]) -> Vec<[f64; 3]> {
-    (0..n)
-        .map(|_| [0, 1, 2].map(|a| lo[a] + rng.random::<f64>() * (hi[a] - lo[a])))
-        .collect()
+    (0..n).map(|_| [0, 1, 2].map(|a| lo[a] + rng.random::<f64>() * (hi[a] - lo[a]))).collect()
 }
 
 #[test]
@@ -74,24 +55,9 @@ fn posterior_matches_equations_1_and_2() {
         let ev = FieldEvaluator::new(&gp);
         let got_var = gp.variance_at(&at);
         for (j, p) in at.iter().enumerate() {
-            assert!(
-                (gp.mean(*p) - mean[j]).abs() < 1e-9,
-                "n {n}: mean {} vs {}",
-                gp.mean(*p),
-                mean[j]
-            );
-            assert!(
-                (ev.value(*p) - mean[j]).abs() < 1e-9,
-                "n {n}: fast mean {} vs {}",
-                ev.value(*p),
-                mean[j]
-            );
-            assert!(
-                (got_var[j] - var[j].max(0.0)).abs() < 1e-9,
-                "n {n}: var {} vs {}",
-                got_var[j],
-                var[j]
-            );
+            assert!((gp.mean(*p) - mean[j]).abs() < 1e-9, "n {n}: mean {} vs {}", gp.mean(*p), mean[j]);
+            assert!((ev.value(*p) - mean[j]).abs() < 1e-9, "n {n}: fast mean {} vs {}", ev.value(*p), mean[j]);
+            assert!((got_var[j] - var[j].max(0.0)).abs() < 1e-9, "n {n}: var {} vs {}", got_var[j], var[j]);
         }
     }
 }
@@ -132,19 +98,10 @@ fn incremental_adds_and_removals_equal_a_fresh_fit() {
 #[test]
 fn hygiene_merges_rejects_and_caps() {
     let prior = SpherePrior::new([0.0, 0.0, 0.0], 0.12).expect("prior");
-    let cfg = GpConfig {
-        merge_spacing_m: 0.005,
-        max_contacts: 3,
-        cap_policy: CapPolicy::RejectNew,
-        ..GpConfig::default()
-    };
+    let cfg =
+        GpConfig { merge_spacing_m: 0.005, max_contacts: 3, cap_policy: CapPolicy::RejectNew, ..GpConfig::default() };
     let mut gp = GpSurface::new(cfg, prior).expect("gp");
-    let r = gp.add_batch(&[
-        [0.0, 0.0, 0.1],
-        [0.0, 0.0, 0.101],
-        [f64::NAN, 0.0, 0.0],
-        [0.0, f64::INFINITY, 0.0],
-    ]);
+    let r = gp.add_batch(&[[0.0, 0.0, 0.1], [0.0, 0.0, 0.101], [f64::NAN, 0.0, 0.0], [0.0, f64::INFINITY, 0.0]]);
     assert_eq!((r.added, r.merged, r.rejected.len()), (1, 1, 2));
     // Identical contacts never reach the factor.
     for _ in 0..100 {
@@ -155,18 +112,9 @@ fn hygiene_merges_rejects_and_caps() {
     assert_eq!((r.added, r.rejected.len()), (2, 1));
     assert_eq!(gp.len(), 3);
 
-    let cfg = GpConfig {
-        max_contacts: 3,
-        cap_policy: CapPolicy::DropOldest,
-        ..cfg
-    };
+    let cfg = GpConfig { max_contacts: 3, cap_policy: CapPolicy::DropOldest, ..cfg };
     let mut gp = GpSurface::new(cfg, prior).expect("gp");
-    let pts = [
-        [0.05, 0.0, 0.1],
-        [0.0, 0.05, 0.1],
-        [0.0, -0.05, 0.1],
-        [-0.05, 0.0, 0.1],
-    ];
+    let pts = [[0.05, 0.0, 0.1], [0.0, 0.05, 0.1], [0.0, -0.05, 0.1], [-0.05, 0.0, 0.1]];
     gp.add_batch(&pts);
     assert_eq!(gp.points(), &pts[1..]);
     let mut fresh = GpSurface::new(cfg, prior).expect("gp");
@@ -174,12 +122,7 @@ fn hygiene_merges_rejects_and_caps() {
     assert!((gp.mean([0.0, 0.0, 0.0]) - fresh.mean([0.0, 0.0, 0.0])).abs() < 1e-12);
 
     // With σ² = 0 and only jitter, near-duplicates beyond the merge spacing still factor.
-    let cfg = GpConfig {
-        noise_var: 0.0,
-        jitter: 1e-10,
-        merge_spacing_m: 1e-4,
-        ..GpConfig::default()
-    };
+    let cfg = GpConfig { noise_var: 0.0, jitter: 1e-10, merge_spacing_m: 1e-4, ..GpConfig::default() };
     let mut gp = GpSurface::new(cfg, prior).expect("gp");
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let base = random_points(&mut rng, 50, [-0.05, -0.05, 0.0], [0.05, 0.05, 0.05]);
@@ -194,46 +137,10 @@ fn hygiene_merges_rejects_and_caps() {
 #[test]
 fn bad_parameters_are_errors() {
     let prior = SpherePrior::new([0.0; 3], 0.1).expect("prior");
-    assert!(
-        GpSurface::new(
-            GpConfig {
-                kernel_radius_m: 0.0,
-                ..GpConfig::default()
-            },
-            prior
-        )
-        .is_err()
-    );
-    assert!(
-        GpSurface::new(
-            GpConfig {
-                kernel_radius_m: -1.0,
-                ..GpConfig::default()
-            },
-            prior
-        )
-        .is_err()
-    );
-    assert!(
-        GpSurface::new(
-            GpConfig {
-                noise_var: f64::NAN,
-                ..GpConfig::default()
-            },
-            prior
-        )
-        .is_err()
-    );
-    assert!(
-        GpSurface::new(
-            GpConfig {
-                noise_var: -1e-3,
-                ..GpConfig::default()
-            },
-            prior
-        )
-        .is_err()
-    );
+    assert!(GpSurface::new(GpConfig { kernel_radius_m: 0.0, ..GpConfig::default() }, prior).is_err());
+    assert!(GpSurface::new(GpConfig { kernel_radius_m: -1.0, ..GpConfig::default() }, prior).is_err());
+    assert!(GpSurface::new(GpConfig { noise_var: f64::NAN, ..GpConfig::default() }, prior).is_err());
+    assert!(GpSurface::new(GpConfig { noise_var: -1e-3, ..GpConfig::default() }, prior).is_err());
     assert!(SpherePrior::new([0.0; 3], 0.0).is_err());
     assert!(SpherePrior::new([f64::NAN, 0.0, 0.0], 0.1).is_err());
     let zero = Bounds3::new([0.0, 0.0, 0.0], [1.0, 0.0, 1.0]);
@@ -244,10 +151,7 @@ fn bad_parameters_are_errors() {
     assert!(GridSpec::new(b, 2).is_ok());
 }
 
-fn mesh_pair(
-    gp: &GpSurface,
-    grid: &GridSpec,
-) -> (teleop_shape::Reconstruction, teleop_shape::Reconstruction) {
+fn mesh_pair(gp: &GpSurface, grid: &GridSpec) -> (teleop_shape::Reconstruction, teleop_shape::Reconstruction) {
     let mut ws = McWorkspace::default();
     let narrow = reconstruct(gp, grid, Sampling::NarrowBand, VarianceMode::Skip, &mut ws);
     let dense = reconstruct(gp, grid, Sampling::Dense, VarianceMode::Skip, &mut ws);
@@ -261,13 +165,7 @@ fn narrow_band_mesh_equals_dense_mesh() {
     type Case = (usize, [f64; 3], [f64; 3], [usize; 3], u64);
     let cases: Vec<Case> = vec![
         (0, [-0.15, -0.15, 0.0], [0.15, 0.15, 0.2], [33, 33, 33], 1),
-        (
-            1,
-            [-0.15, -0.15, -0.05],
-            [0.15, 0.15, 0.15],
-            [40, 31, 27],
-            2,
-        ),
+        (1, [-0.15, -0.15, -0.05], [0.15, 0.15, 0.15], [40, 31, 27], 2),
         (30, [-0.15, -0.15, 0.0], [0.15, 0.15, 0.2], [48, 48, 48], 3),
         (150, [-0.15, -0.15, 0.0], [0.15, 0.15, 0.2], [64, 64, 64], 4),
         (80, [-0.1, -0.1, -0.02], [0.1, 0.12, 0.12], [37, 23, 50], 5),
@@ -277,31 +175,18 @@ fn narrow_band_mesh_equals_dense_mesh() {
     for (n, lo, hi, dims, seed) in cases {
         let bounds = Bounds3::new(lo, hi).expect("bounds");
         let grid = GridSpec::with_dims(bounds, dims).expect("grid");
-        let cfg = GpConfig {
-            kernel_radius_m: bounds.diagonal_m(),
-            ..GpConfig::default()
-        };
+        let cfg = GpConfig { kernel_radius_m: bounds.diagonal_m(), ..GpConfig::default() };
         let mut gp = GpSurface::new(cfg, prior).expect("gp");
         gp.add_batch(&object.sample_touchable(n, seed));
         let (narrow, dense) = mesh_pair(&gp, &grid);
-        assert_eq!(
-            narrow.mesh.vertices, dense.mesh.vertices,
-            "case n={n} dims={dims:?}"
-        );
-        assert_eq!(
-            narrow.mesh.triangles, dense.mesh.triangles,
-            "case n={n} dims={dims:?}"
-        );
+        assert_eq!(narrow.mesh.vertices, dense.mesh.vertices, "case n={n} dims={dims:?}");
+        assert_eq!(narrow.mesh.triangles, dense.mesh.triangles, "case n={n} dims={dims:?}");
         assert_eq!(narrow.mesh.normals, dense.mesh.normals);
         assert!(narrow.sampling.points_evaluated <= dense.sampling.points_evaluated);
         compared_triangles += dense.mesh.triangles.len();
         if dims[0] >= 48 {
             // The band must actually skip most of the grid at working resolution.
-            assert!(
-                narrow.sampling.points_evaluated * 3 < grid.len(),
-                "{:?}",
-                narrow.sampling
-            );
+            assert!(narrow.sampling.points_evaluated * 3 < grid.len(), "{:?}", narrow.sampling);
         }
     }
     assert!(compared_triangles > 10_000);
@@ -315,21 +200,9 @@ fn narrow_band_handles_a_short_kernel_radius_and_random_contacts() {
     let bounds = Bounds3::new([-0.12, -0.12, -0.05], [0.12, 0.12, 0.15]).expect("bounds");
     let grid = GridSpec::new(bounds, 41).expect("grid");
     for r in [0.08, 0.15] {
-        let mut gp = GpSurface::new(
-            GpConfig {
-                kernel_radius_m: r,
-                noise_var: 1e-3,
-                ..GpConfig::default()
-            },
-            prior,
-        )
-        .expect("gp");
-        gp.add_batch(&random_points(
-            &mut rng,
-            40,
-            [-0.06, -0.06, 0.0],
-            [0.06, 0.06, 0.1],
-        ));
+        let mut gp =
+            GpSurface::new(GpConfig { kernel_radius_m: r, noise_var: 1e-3, ..GpConfig::default() }, prior).expect("gp");
+        gp.add_batch(&random_points(&mut rng, 40, [-0.06, -0.06, 0.0], [0.06, 0.06, 0.1]));
         let (narrow, dense) = mesh_pair(&gp, &grid);
         assert!(!dense.mesh.triangles.is_empty());
         assert_eq!(narrow.mesh.vertices, dense.mesh.vertices, "R = {r}");
@@ -343,35 +216,20 @@ fn closed_level_sets_are_watertight_with_outward_normals() {
     let bounds = Bounds3::new([-0.1, -0.1, -0.1], [0.1, 0.1, 0.1]).expect("bounds");
     for n in [17, 32, 45] {
         let grid = GridSpec::new(bounds, n).expect("grid");
-        let mut gp = GpSurface::new(
-            GpConfig {
-                kernel_radius_m: bounds.diagonal_m(),
-                ..GpConfig::default()
-            },
-            prior,
-        )
-        .expect("gp");
+        let mut gp = GpSurface::new(GpConfig { kernel_radius_m: bounds.diagonal_m(), ..GpConfig::default() }, prior)
+            .expect("gp");
         // A lumpy closed surface: contacts on an ellipsoid inside the sphere.
         let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
         let pts: Vec<[f64; 3]> = (0..60)
             .map(|_| {
-                let (u, v): (f64, f64) = (
-                    rng.random::<f64>() * std::f64::consts::TAU,
-                    rng.random::<f64>() * 2.0 - 1.0,
-                );
+                let (u, v): (f64, f64) = (rng.random::<f64>() * std::f64::consts::TAU, rng.random::<f64>() * 2.0 - 1.0);
                 let s = (1.0 - v * v).sqrt();
                 [0.06 * s * u.cos(), 0.04 * s * u.sin(), 0.05 * v]
             })
             .collect();
         gp.add_batch(&pts);
         let mut ws = McWorkspace::default();
-        let rec = reconstruct(
-            &gp,
-            &grid,
-            Sampling::NarrowBand,
-            VarianceMode::Exact,
-            &mut ws,
-        );
+        let rec = reconstruct(&gp, &grid, Sampling::NarrowBand, VarianceMode::Exact, &mut ws);
         let mesh = &rec.mesh;
         let topo = mesh.topology();
         assert!(topo.is_watertight(), "grid {n}: {topo:?}");
@@ -396,11 +254,7 @@ fn closed_level_sets_are_watertight_with_outward_normals() {
             let vn = mesh.normals[mesh.triangles[t][0] as usize];
             assert!(vn.iter().zip(&fnorm).map(|(a, b)| a * b).sum::<f64>() > -0.5 * len);
         }
-        assert!(
-            agree * 100 >= mesh.triangles.len() * 99,
-            "grid {n}: {agree}/{}",
-            mesh.triangles.len()
-        );
+        assert!(agree * 100 >= mesh.triangles.len() * 99, "grid {n}: {agree}/{}", mesh.triangles.len());
         // Variance: low near contacts, finite, in [0, 1].
         assert!(mesh.variance.iter().all(|v| (0.0..=1.0).contains(v)));
     }
@@ -413,13 +267,7 @@ fn prior_alone_is_the_hemisphere() {
     let grid = GridSpec::new(bounds, 40).expect("grid");
     let gp = GpSurface::new(GpConfig::default(), prior).expect("gp");
     let mut ws = McWorkspace::default();
-    let rec = reconstruct(
-        &gp,
-        &grid,
-        Sampling::NarrowBand,
-        VarianceMode::Exact,
-        &mut ws,
-    );
+    let rec = reconstruct(&gp, &grid, Sampling::NarrowBand, VarianceMode::Exact, &mut ws);
     assert!(rec.is_prior);
     assert!(!rec.mesh.triangles.is_empty());
     for v in &rec.mesh.vertices {
@@ -433,8 +281,5 @@ fn prior_alone_is_the_hemisphere() {
     assert!(topo.boundary_edges > 0 && topo.non_manifold_edges == 0 && topo.misoriented_edges == 0);
     let area = rec.mesh.area_m2();
     let hemisphere = 2.0 * std::f64::consts::PI * 0.12 * 0.12;
-    assert!(
-        (area - hemisphere).abs() < 0.02 * hemisphere,
-        "{area} vs {hemisphere}"
-    );
+    assert!((area - hemisphere).abs() < 0.02 * hemisphere, "{area} vs {hemisphere}");
 }

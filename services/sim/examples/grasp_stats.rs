@@ -4,26 +4,13 @@ use teleop_sim::scripted::{GraspScript, Phase};
 use teleop_sim::{ObjectConfig, Twin, TwinConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let object: ObjectConfig = std::env::args()
-        .nth(1)
-        .unwrap_or_else(|| "O1".into())
-        .parse()?;
-    let runs: u64 = std::env::args()
-        .nth(2)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(20);
+    let object: ObjectConfig = std::env::args().nth(1).unwrap_or_else(|| "O1".into()).parse()?;
+    let runs: u64 = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(20);
     let mut ok = 0;
     for seed in 0..runs {
-        let mut twin = Twin::new(TwinConfig {
-            object,
-            seed,
-            ..TwinConfig::default()
-        })?;
+        let mut twin = Twin::new(TwinConfig { object, seed, ..TwinConfig::default() })?;
         let mut plan = teleop_sim::scripted::GraspPlan::for_object(object);
-        if let Some(h) = std::env::var("GRASP_HEIGHT")
-            .ok()
-            .and_then(|s| s.parse().ok())
-        {
+        if let Some(h) = std::env::var("GRASP_HEIGHT").ok().and_then(|s| s.parse().ok()) {
             plan.palm_offset_m.z = h;
         }
         if let Some(x) = std::env::var("GRASP_X").ok().and_then(|s| s.parse().ok()) {

@@ -10,10 +10,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let tcp = Chain::new(&urdf, "hand_tcp")?;
     let arm_q = [0.0; 6];
     let palm_pose = palm.forward(&arm_q);
-    println!(
-        "hand_tcp in palm: {}",
-        palm_pose.inverse() * tcp.forward(&arm_q)
-    );
+    println!("hand_tcp in palm: {}", palm_pose.inverse() * tcp.forward(&arm_q));
     let postures: [(&str, [f64; 4], [f64; 4]); 4] = [
         ("open", [0.0, 0.0, 0.0, 0.0], [0.9, 0.3, 0.0, 0.0]),
         ("half", [0.0, 0.6, 0.6, 0.6], [1.2, 0.4, 0.4, 0.4]),

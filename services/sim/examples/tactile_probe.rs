@@ -18,7 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         twin.step();
         k += 1;
         let (phase, _) = script.phase(&twin);
-        if k % 250 != 0 || matches!(phase, Phase::Approach) {
+        if !k.is_multiple_of(250) || matches!(phase, Phase::Approach) {
             continue;
         }
         let gt = twin.ground_truth();

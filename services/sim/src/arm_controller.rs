@@ -108,10 +108,7 @@ impl ArmController {
 
     fn clamp_to_limits(&self, mut q: [f64; ARM_DOF]) -> [f64; ARM_DOF] {
         for (i, v) in q.iter_mut().enumerate() {
-            *v = v.clamp(
-                self.config.lower_limit_rad[i],
-                self.config.upper_limit_rad[i],
-            );
+            *v = v.clamp(self.config.lower_limit_rad[i], self.config.upper_limit_rad[i]);
         }
         q
     }
@@ -173,17 +170,13 @@ impl ArmController {
             let residual = self.previous_target[i] - self.setpoint[i];
             // Discrete stopping speed: the largest speed from which braking at a_max per cycle still
             // stops within the residual.
-            let braking =
-                a_max * dt * ((0.25 + 2.0 * residual.abs() / (a_max * dt * dt)).sqrt() - 0.5);
+            let braking = a_max * dt * ((0.25 + 2.0 * residual.abs() / (a_max * dt * dt)).sqrt() - 0.5);
             let correction = residual.signum() * (residual.abs() / dt).min(braking);
             let desired = target_velocity + correction;
             let v_prev = self.velocity[i];
-            let v =
-                (v_prev + (desired - v_prev).clamp(-a_max * dt, a_max * dt)).clamp(-v_max, v_max);
-            let next = (self.setpoint[i] + v * dt).clamp(
-                self.config.lower_limit_rad[i],
-                self.config.upper_limit_rad[i],
-            );
+            let v = (v_prev + (desired - v_prev).clamp(-a_max * dt, a_max * dt)).clamp(-v_max, v_max);
+            let next =
+                (self.setpoint[i] + v * dt).clamp(self.config.lower_limit_rad[i], self.config.upper_limit_rad[i]);
             self.velocity[i] = (next - self.setpoint[i]) / dt;
             self.setpoint[i] = next;
         }
@@ -223,11 +216,7 @@ mod tests {
     use super::*;
 
     fn controller(cycle_hz: f64) -> ArmController {
-        let cfg = ArmControllerConfig {
-            cycle_hz,
-            home_rad: [0.0; ARM_DOF],
-            ..ArmControllerConfig::default()
-        };
+        let cfg = ArmControllerConfig { cycle_hz, home_rad: [0.0; ARM_DOF], ..ArmControllerConfig::default() };
         ArmController::new(cfg)
     }
 
@@ -257,13 +246,11 @@ mod tests {
         let mut peak: f64 = 0.0;
         for _ in 0..1500 {
             c.cycle();
+            #[allow(clippy::needless_range_loop)] // parallel arrays indexed by joint
             for i in 0..ARM_DOF {
                 let v = c.velocity()[i];
                 assert!(v.abs() <= 3.15 + 1e-9);
-                assert!(
-                    (v - v_prev[i]).abs() <= 15.0 * dt + 1e-9,
-                    "acceleration limit"
-                );
+                assert!((v - v_prev[i]).abs() <= 15.0 * dt + 1e-9, "acceleration limit");
                 v_prev[i] = v;
             }
             peak = peak.max(c.setpoint()[0]);

@@ -34,10 +34,8 @@ impl Chain {
             }
             let [x, y, z] = j.origin.xyz.0;
             let [r, p, yaw] = j.origin.rpy.0;
-            let origin = Isometry3::from_parts(
-                Translation3::new(x, y, z),
-                UnitQuaternion::from_euler_angles(r, p, yaw),
-            );
+            let origin =
+                Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(r, p, yaw));
             let axis = match j.joint_type {
                 urdf_rs::JointType::Fixed => None,
                 urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => {
@@ -45,10 +43,7 @@ impl Chain {
                     Some(Vector3::from(j.axis.xyz.0).normalize())
                 }
                 ref t => {
-                    return Err(SimError::Urdf(format!(
-                        "joint {} of type {t:?} in the chain",
-                        j.name
-                    )));
+                    return Err(SimError::Urdf(format!("joint {} of type {t:?} in the chain", j.name)));
                 }
             };
             joints.push(ChainJoint { origin, axis });
@@ -83,12 +78,7 @@ impl Chain {
     #[must_use]
     pub fn inverse(&self, target: &Isometry3<f64>, q0: &[f64]) -> Option<Vec<f64>> {
         let n = self.movable.len();
-        let mut q: Vec<f64> = q0
-            .iter()
-            .copied()
-            .chain(std::iter::repeat(0.0))
-            .take(n)
-            .collect();
+        let mut q: Vec<f64> = q0.iter().copied().chain(std::iter::repeat(0.0)).take(n).collect();
         let error = |q: &[f64]| -> Vector6<f64> {
             let p = self.forward(q);
             let dp = target.translation.vector - p.translation.vector;
@@ -108,10 +98,8 @@ impl Chain {
                 let col = (e - error(&qp)) / h;
                 jac.set_column(i, &col);
             }
-            let jjt: Matrix6<f64> = (&jac * jac.transpose())
-                .fixed_view::<6, 6>(0, 0)
-                .into_owned()
-                + Matrix6::identity() * 1e-4;
+            let jjt: Matrix6<f64> =
+                (&jac * jac.transpose()).fixed_view::<6, 6>(0, 0).into_owned() + Matrix6::identity() * 1e-4;
             let step = jjt.lu().solve(&e)?;
             let dq = jac.transpose() * step;
             let scale = (0.3 / dq.amax()).min(1.0);
@@ -129,16 +117,13 @@ mod tests {
     use super::*;
 
     fn urdf() -> Option<urdf_rs::Robot> {
-        let path =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../urdf/ur5_allegro.urdf");
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../urdf/ur5_allegro.urdf");
         urdf_rs::read_file(path).ok()
     }
 
     #[test]
     fn forward_matches_the_ur5_dh_reach_and_inverse_finds_it_back() {
-        let Some(u) = urdf() else {
-            panic!("urdf/ur5_allegro.urdf missing")
-        };
+        let Some(u) = urdf() else { panic!("urdf/ur5_allegro.urdf missing") };
         let chain = Chain::new(&u, "tool0").expect("chain");
         assert_eq!(chain.movable.len(), 6);
         // All zeros: the arm stretched along the base's −x (a2 + a3 = 0.81725 m).
@@ -146,9 +131,7 @@ mod tests {
         assert!((p.translation.vector.x.abs() - 0.81725).abs() < 1e-6, "{p}");
         let q = [0.3, -1.2, 1.5, -1.9, -1.57, 0.4];
         let target = chain.forward(&q);
-        let sol = chain
-            .inverse(&target, &[0.2, -1.0, 1.3, -1.7, -1.5, 0.2])
-            .expect("solves");
+        let sol = chain.inverse(&target, &[0.2, -1.0, 1.3, -1.7, -1.5, 0.2]).expect("solves");
         let back = chain.forward(&sol);
         assert!((back.translation.vector - target.translation.vector).norm() < 1e-3);
     }

@@ -62,9 +62,7 @@ impl Service for GroundTruthPublisher {
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
             return Err(Box::new(GroundTruthError::BadRate(self.rate_hz)));
         }
-        let publisher = bus
-            .publisher(&keys::GROUND_TRUTH, keys::GROUND_TRUTH.service)
-            .await?;
+        let publisher = bus.publisher(&keys::GROUND_TRUTH, keys::GROUND_TRUTH.service).await?;
         let _presence = bus.declare_presence(keys::GROUND_TRUTH.service).await?;
         let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / self.rate_hz));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);

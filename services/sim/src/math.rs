@@ -17,12 +17,7 @@ pub fn vec_from_na(v: &Vector3<f64>) -> Vector {
 
 #[must_use]
 pub fn rot_to_na(q: Rotation) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_quaternion(Quaternion::new(
-        f64::from(q.w),
-        f64::from(q.x),
-        f64::from(q.y),
-        f64::from(q.z),
-    ))
+    UnitQuaternion::from_quaternion(Quaternion::new(f64::from(q.w), f64::from(q.x), f64::from(q.y), f64::from(q.z)))
 }
 
 #[must_use]
@@ -33,10 +28,7 @@ pub fn rot_from_na(q: &UnitQuaternion<f64>) -> Rotation {
 
 #[must_use]
 pub fn pose_to_na(p: &Pose) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::from(vec_to_na(p.translation)),
-        rot_to_na(p.rotation),
-    )
+    Isometry3::from_parts(Translation3::from(vec_to_na(p.translation)), rot_to_na(p.rotation))
 }
 
 #[must_use]

@@ -122,11 +122,7 @@ impl RobotConfig {
         }
         let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
         let candidate = workspace.join(&self.urdf);
-        if candidate.exists() {
-            candidate
-        } else {
-            self.urdf.clone()
-        }
+        if candidate.exists() { candidate } else { self.urdf.clone() }
     }
 }
 
@@ -179,10 +175,7 @@ pub struct Robot {
 fn pose_of(p: &urdf_rs::Pose) -> Isometry3<f64> {
     let [x, y, z] = p.xyz.0;
     let [r, pi, ya] = p.rpy.0;
-    Isometry3::from_parts(
-        Translation3::new(x, y, z),
-        UnitQuaternion::from_euler_angles(r, pi, ya),
-    )
+    Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(r, pi, ya))
 }
 
 struct BodyPlan {
@@ -196,18 +189,10 @@ struct BodyPlan {
 
 /// The URDF turned into bodies (fixed joints merged) in parent-before-child order.
 fn plan_bodies(urdf: &urdf_rs::Robot) -> Result<Vec<BodyPlan>, SimError> {
-    let children: std::collections::HashSet<&str> =
-        urdf.joints.iter().map(|j| j.child.link.as_str()).collect();
-    let roots: Vec<&urdf_rs::Link> = urdf
-        .links
-        .iter()
-        .filter(|l| !children.contains(l.name.as_str()))
-        .collect();
+    let children: std::collections::HashSet<&str> = urdf.joints.iter().map(|j| j.child.link.as_str()).collect();
+    let roots: Vec<&urdf_rs::Link> = urdf.links.iter().filter(|l| !children.contains(l.name.as_str())).collect();
     let [root] = roots.as_slice() else {
-        return Err(SimError::Urdf(format!(
-            "expected one root link, found {}",
-            roots.len()
-        )));
+        return Err(SimError::Urdf(format!("expected one root link, found {}", roots.len())));
     };
     let mut plans = vec![BodyPlan {
         links: vec![(root.name.clone(), Isometry3::identity())],
@@ -219,9 +204,7 @@ fn plan_bodies(urdf: &urdf_rs::Robot) -> Result<Vec<BodyPlan>, SimError> {
     link_body.insert(root.name.clone(), (0, Isometry3::identity()));
     let mut stack = vec![root.name.clone()];
     while let Some(link) = stack.pop() {
-        let &(body, in_body) = link_body
-            .get(&link)
-            .ok_or_else(|| SimError::Urdf(format!("link {link} unreached")))?;
+        let &(body, in_body) = link_body.get(&link).ok_or_else(|| SimError::Urdf(format!("link {link} unreached")))?;
         let mut children = Vec::new();
         for (ji, joint) in urdf.joints.iter().enumerate() {
             if joint.parent.link != link {
@@ -245,10 +228,7 @@ fn plan_bodies(urdf: &urdf_rs::Robot) -> Result<Vec<BodyPlan>, SimError> {
                     link_body.insert(child.clone(), (plans.len() - 1, Isometry3::identity()));
                 }
                 ref other => {
-                    return Err(SimError::Urdf(format!(
-                        "joint {} has unsupported type {other:?}",
-                        joint.name
-                    )));
+                    return Err(SimError::Urdf(format!("joint {} has unsupported type {other:?}", joint.name)));
                 }
             }
             children.push(child);
@@ -266,9 +246,7 @@ fn inertia_of(link: &urdf_rs::Link, in_body: &Isometry3<f64>) -> Option<MassProp
         return None;
     }
     let i = &link.inertial.inertia;
-    let tensor = Matrix3::new(
-        i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
-    );
+    let tensor = Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
     let frame = in_body * pose_of(&link.inertial.origin);
     let r = frame.rotation.to_rotation_matrix();
     let body_tensor = r.matrix() * tensor * r.matrix().transpose();
@@ -285,11 +263,7 @@ fn inertia_of(link: &urdf_rs::Link, in_body: &Isometry3<f64>) -> Option<MassProp
         body_tensor[(2, 2)] as f32,
     ]);
     #[allow(clippy::cast_possible_truncation)]
-    Some(MassProperties::with_inertia_matrix(
-        vec_from_na(&frame.translation.vector),
-        m as f32,
-        mat,
-    ))
+    Some(MassProperties::with_inertia_matrix(vec_from_na(&frame.translation.vector), m as f32, mat))
 }
 
 /// A collider for a URDF geometry; `None` for meshes (the twin needs primitives).
@@ -300,27 +274,17 @@ fn collider_of(geometry: &urdf_rs::Geometry) -> Option<(ColliderBuilder, f64)> {
         UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
     );
     match geometry {
-        urdf_rs::Geometry::Box { size } => Some((
-            ColliderBuilder::cuboid(
-                0.5 * size.0[0] as f32,
-                0.5 * size.0[1] as f32,
-                0.5 * size.0[2] as f32,
-            ),
-            0.0,
-        )),
-        urdf_rs::Geometry::Sphere { radius } => {
-            Some((ColliderBuilder::ball(*radius as f32), *radius))
+        urdf_rs::Geometry::Box { size } => {
+            Some((ColliderBuilder::cuboid(0.5 * size.0[0] as f32, 0.5 * size.0[1] as f32, 0.5 * size.0[2] as f32), 0.0))
         }
-        urdf_rs::Geometry::Capsule { radius, length } => Some((
-            ColliderBuilder::capsule_z(0.5 * *length as f32, *radius as f32),
-            *radius,
-        )),
+        urdf_rs::Geometry::Sphere { radius } => Some((ColliderBuilder::ball(*radius as f32), *radius)),
+        urdf_rs::Geometry::Capsule { radius, length } => {
+            Some((ColliderBuilder::capsule_z(0.5 * *length as f32, *radius as f32), *radius))
+        }
         // rapier's cylinders are along y, URDF's along z.
-        urdf_rs::Geometry::Cylinder { radius, length } => Some((
-            ColliderBuilder::cylinder(0.5 * *length as f32, *radius as f32)
-                .position(pose_from_na(&z_to_y)),
-            0.0,
-        )),
+        urdf_rs::Geometry::Cylinder { radius, length } => {
+            Some((ColliderBuilder::cylinder(0.5 * *length as f32, *radius as f32).position(pose_from_na(&z_to_y)), 0.0))
+        }
         urdf_rs::Geometry::Mesh { .. } => None,
     }
 }
@@ -331,14 +295,9 @@ fn matches(name: &str, wanted: &str) -> bool {
 
 impl Robot {
     /// Reads the URDF and inserts the robot into `world`, its root at `base`.
-    pub fn load(
-        world: &mut PhysicsWorld,
-        config: &RobotConfig,
-        base: &Isometry3<f64>,
-    ) -> Result<Robot, SimError> {
+    pub fn load(world: &mut PhysicsWorld, config: &RobotConfig, base: &Isometry3<f64>) -> Result<Robot, SimError> {
         let path = config.resolve_urdf();
-        let urdf = urdf_rs::read_file(&path)
-            .map_err(|e| SimError::Urdf(format!("{}: {e}", path.display())))?;
+        let urdf = urdf_rs::read_file(&path).map_err(|e| SimError::Urdf(format!("{}: {e}", path.display())))?;
         Self::build(world, config, &urdf, base)
     }
 
@@ -350,19 +309,15 @@ impl Robot {
         base: &Isometry3<f64>,
     ) -> Result<Robot, SimError> {
         let plans = plan_bodies(urdf)?;
-        let links: HashMap<&str, &urdf_rs::Link> =
-            urdf.links.iter().map(|l| (l.name.as_str(), l)).collect();
+        let links: HashMap<&str, &urdf_rs::Link> = urdf.links.iter().map(|l| (l.name.as_str(), l)).collect();
         let mut handles = Vec::with_capacity(plans.len());
         let mut colliders = Vec::new();
-        let mut body_colliders: Vec<Vec<(ColliderHandle, String, f64)>> =
-            Vec::with_capacity(plans.len());
+        let mut body_colliders: Vec<Vec<(ColliderHandle, String, f64)>> = Vec::with_capacity(plans.len());
         let tip_bodies: Vec<usize> = plans
             .iter()
             .enumerate()
             .filter(|(_, p)| {
-                p.links.iter().any(|(n, _)| {
-                    n.contains(&config.fingertip_marker) && !n.contains(&config.taxel_marker)
-                })
+                p.links.iter().any(|(n, _)| n.contains(&config.fingertip_marker) && !n.contains(&config.taxel_marker))
             })
             .map(|(i, _)| i)
             .collect();
@@ -375,10 +330,7 @@ impl Robot {
             };
             let mut mass: Option<MassProperties> = None;
             for (name, in_body) in &plan.links {
-                if let Some(mp) = links
-                    .get(name.as_str())
-                    .and_then(|l| inertia_of(l, in_body))
-                {
+                if let Some(mp) = links.get(name.as_str()).and_then(|l| inertia_of(l, in_body)) {
                     mass = Some(match mass {
                         Some(m) => m + mp,
                         None => mp,
@@ -386,16 +338,10 @@ impl Robot {
                 }
             }
             // Massless bodies would make the mass matrix singular: give them a token mass.
-            let mass = mass.unwrap_or_else(|| {
-                MassProperties::new(Vector::ZERO, 1.0e-3, Vector::splat(1.0e-7))
-            });
+            let mass = mass.unwrap_or_else(|| MassProperties::new(Vector::ZERO, 1.0e-3, Vector::splat(1.0e-7)));
             let handle = world.insert_body(builder.pose(pose).additional_mass_properties(mass));
             handles.push(handle);
-            let friction = if tip_bodies.contains(&bi) {
-                config.fingertip_friction
-            } else {
-                config.link_friction
-            };
+            let friction = if tip_bodies.contains(&bi) { config.fingertip_friction } else { config.link_friction };
             let mut mine = Vec::new();
             for (name, in_body) in &plan.links {
                 let Some(link) = links.get(name.as_str()) else {
@@ -408,10 +354,8 @@ impl Robot {
                     let local = in_body * pose_of(&c.origin);
                     let shape_pose = pose_to_na(&builder.position);
                     #[allow(clippy::cast_possible_truncation)]
-                    let collider = builder
-                        .position(pose_from_na(&(local * shape_pose)))
-                        .density(0.0)
-                        .friction(friction as f32);
+                    let collider =
+                        builder.position(pose_from_na(&(local * shape_pose))).density(0.0).friction(friction as f32);
                     let ch = world.insert_collider(collider, Some(handle));
                     colliders.push(ch);
                     mine.push((ch, name.clone(), radius));
@@ -430,46 +374,31 @@ impl Robot {
             };
             let joint = &urdf.joints[ji];
             let axis = Vector3::from(joint.axis.xyz.0);
-            let axis = if axis.norm() > 1e-9 {
-                axis.normalize()
-            } else {
-                Vector3::x()
-            };
+            let axis = if axis.norm() > 1e-9 { axis.normalize() } else { Vector3::x() };
             // rapier's revolute DoF is the frame's x axis: rotate x onto the URDF axis on both
             // sides so the joint coordinate is the URDF's q.
-            let align =
-                UnitQuaternion::rotation_between(&Vector3::x(), &axis).unwrap_or_else(|| {
-                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
-                });
+            let align = UnitQuaternion::rotation_between(&Vector3::x(), &axis)
+                .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI));
             let frame1 = frame_in_parent * Isometry3::from_parts(Translation3::identity(), align);
             let frame2 = Isometry3::from_parts(Translation3::identity(), align);
             let is_arm = config.arm_joints.iter().any(|w| matches(&joint.name, w));
             let continuous = joint.joint_type == urdf_rs::JointType::Continuous;
-            let (lower, upper) =
-                if continuous || !joint.limit.lower.is_finite() || !joint.limit.upper.is_finite() {
-                    (f64::NEG_INFINITY, f64::INFINITY)
-                } else {
-                    (joint.limit.lower, joint.limit.upper)
-                };
+            let (lower, upper) = if continuous || !joint.limit.lower.is_finite() || !joint.limit.upper.is_finite() {
+                (f64::NEG_INFINITY, f64::INFINITY)
+            } else {
+                (joint.limit.lower, joint.limit.upper)
+            };
             let data = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
                 .local_frame1(pose_from_na(&frame1))
                 .local_frame2(pose_from_na(&frame2))
                 .contacts_enabled(false);
             let inserted = if is_arm {
-                world.multibody_joints.insert_kinematic(
-                    handles[parent],
-                    handles[bi],
-                    data.build(),
-                    true,
-                )
+                world.multibody_joints.insert_kinematic(handles[parent], handles[bi], data.build(), true)
             } else {
-                world
-                    .multibody_joints
-                    .insert(handles[parent], handles[bi], data.build(), true)
+                world.multibody_joints.insert(handles[parent], handles[bi], data.build(), true)
             };
-            let handle = inserted.ok_or_else(|| {
-                SimError::Urdf(format!("joint {} could not join the multibody", joint.name))
-            })?;
+            let handle =
+                inserted.ok_or_else(|| SimError::Urdf(format!("joint {} could not join the multibody", joint.name)))?;
             let effort = if joint.limit.effort > 0.0 && joint.limit.effort.is_finite() {
                 joint.limit.effort
             } else {
@@ -502,11 +431,7 @@ impl Robot {
                 .ok_or_else(|| SimError::Urdf(format!("arm joint {wanted} not found")))?;
             arm_sorted.push(found.clone());
         }
-        let hand_names: Vec<String> = if config.hand_joints.is_empty() {
-            order
-        } else {
-            config.hand_joints.clone()
-        };
+        let hand_names: Vec<String> = if config.hand_joints.is_empty() { order } else { config.hand_joints.clone() };
         for name in &hand_names {
             let key = joint_by_name
                 .keys()
@@ -518,10 +443,7 @@ impl Robot {
             }
         }
         if hand.len() != HAND_DOF {
-            return Err(SimError::Urdf(format!(
-                "expected {HAND_DOF} hand joints, found {}",
-                hand.len()
-            )));
+            return Err(SimError::Urdf(format!("expected {HAND_DOF} hand joints, found {}", hand.len())));
         }
 
         // The links' collision primitives overlap at the joints and the fingers may cross each
@@ -575,9 +497,7 @@ impl Robot {
             let Some((tip_name, tip_in_body)) = plan
                 .links
                 .iter()
-                .find(|(n, _)| {
-                    n.contains(&config.fingertip_marker) && !n.contains(&config.taxel_marker)
-                })
+                .find(|(n, _)| n.contains(&config.fingertip_marker) && !n.contains(&config.taxel_marker))
                 .cloned()
             else {
                 continue;
@@ -603,10 +523,7 @@ impl Robot {
         // Fingertips in the hand's finger order (the order their last joint appears in).
         fingertips.sort_by_key(|tip| {
             hand.iter()
-                .rposition(|j| {
-                    j.child_body == tip.body
-                        || Self::is_ancestor(&plans, &handles, j.child_body, tip.body)
-                })
+                .rposition(|j| j.child_body == tip.body || Self::is_ancestor(&plans, &handles, j.child_body, tip.body))
                 .unwrap_or(usize::MAX)
         });
 
@@ -614,10 +531,7 @@ impl Robot {
             .iter()
             .enumerate()
             .find_map(|(bi, p)| {
-                p.links
-                    .iter()
-                    .find(|(n, _)| *n == config.tool_link)
-                    .map(|(_, pose)| (handles[bi], *pose))
+                p.links.iter().find(|(n, _)| *n == config.tool_link).map(|(_, pose)| (handles[bi], *pose))
             })
             .ok_or_else(|| SimError::Urdf(format!("tool link {} not found", config.tool_link)))?;
 
@@ -643,11 +557,7 @@ impl Robot {
         let mut hand_home = [0.0; HAND_DOF];
         for (i, j) in hand.iter().enumerate() {
             let wanted = config.hand_home_rad.get(i).copied().unwrap_or(0.0);
-            hand_home[i] = if j.lower_rad.is_finite() {
-                wanted.clamp(j.lower_rad, j.upper_rad)
-            } else {
-                wanted
-            };
+            hand_home[i] = if j.lower_rad.is_finite() { wanted.clamp(j.lower_rad, j.upper_rad) } else { wanted };
         }
         Ok(Robot {
             arm: arm_sorted,
@@ -691,20 +601,12 @@ impl Robot {
             return (f64::NAN, f64::NAN);
         };
         let q = link.joint().coords()[3];
-        let v = mb
-            .generalized_velocity()
-            .get(link.assembly_id())
-            .copied()
-            .unwrap_or(f32::NAN);
+        let v = mb.generalized_velocity().get(link.assembly_id()).copied().unwrap_or(f32::NAN);
         (f64::from(q), f64::from(v))
     }
 
     /// Sets the velocity of a kinematic (arm) joint for the next step.
-    pub fn set_kinematic_velocity(
-        world: &mut PhysicsWorld,
-        joint: &JointInfo,
-        velocity_rad_s: f64,
-    ) {
+    pub fn set_kinematic_velocity(world: &mut PhysicsWorld, joint: &JointInfo, velocity_rad_s: f64) {
         if let Some((mb, link_id)) = world.multibody_joints.get_mut(joint.handle)
             && let Some(aid) = mb.link(link_id).map(MultibodyLink::assembly_id)
         {
@@ -762,12 +664,7 @@ impl Robot {
     }
 
     /// Teleports every joint to the given angles at rest (a reset).
-    pub fn set_configuration(
-        &self,
-        world: &mut PhysicsWorld,
-        arm_rad: &[f64; ARM_DOF],
-        hand_rad: &[f64; HAND_DOF],
-    ) {
+    pub fn set_configuration(&self, world: &mut PhysicsWorld, arm_rad: &[f64; ARM_DOF], hand_rad: &[f64; HAND_DOF]) {
         let Some(first) = self.arm.first() else {
             return;
         };
@@ -775,11 +672,7 @@ impl Robot {
             return;
         };
         let mut disp = vec![0.0_f32; mb.ndofs()];
-        let wanted = self
-            .arm
-            .iter()
-            .zip(arm_rad.iter())
-            .chain(self.hand.iter().zip(hand_rad.iter()));
+        let wanted = self.arm.iter().zip(arm_rad.iter()).chain(self.hand.iter().zip(hand_rad.iter()));
         for (j, q) in wanted {
             let Some((mb, link_id)) = world.multibody_joints.get(j.handle) else {
                 continue;
@@ -810,15 +703,7 @@ impl Robot {
 
     /// World pose of a point frame `local` attached to `body`.
     #[must_use]
-    pub fn body_pose(
-        world: &PhysicsWorld,
-        body: RigidBodyHandle,
-        local: &Isometry3<f64>,
-    ) -> Isometry3<f64> {
-        world
-            .bodies
-            .get(body)
-            .map(|rb| pose_to_na(rb.position()) * local)
-            .unwrap_or_else(Isometry3::identity)
+    pub fn body_pose(world: &PhysicsWorld, body: RigidBodyHandle, local: &Isometry3<f64>) -> Isometry3<f64> {
+        world.bodies.get(body).map(|rb| pose_to_na(rb.position()) * local).unwrap_or_else(Isometry3::identity)
     }
 }

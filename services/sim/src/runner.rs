@@ -23,11 +23,7 @@ pub struct RunnerConfig {
 
 impl Default for RunnerConfig {
     fn default() -> Self {
-        Self {
-            speed: 1.0,
-            max_lag_s: 0.05,
-            report_period_s: 5.0,
-        }
+        Self { speed: 1.0, max_lag_s: 0.05, report_period_s: 5.0 }
     }
 }
 
@@ -59,9 +55,7 @@ pub struct SharedTwin {
     shared: Arc<Shared>,
 }
 
-fn relock<'a, T>(
-    r: Result<MutexGuard<'a, T>, PoisonError<MutexGuard<'a, T>>>,
-) -> MutexGuard<'a, T> {
+fn relock<'a, T>(r: Result<MutexGuard<'a, T>, PoisonError<MutexGuard<'a, T>>>) -> MutexGuard<'a, T> {
     // A panic while holding the lock leaves a twin that is still a valid world.
     r.unwrap_or_else(PoisonError::into_inner)
 }
@@ -94,11 +88,7 @@ impl SharedTwin {
             .stepped
             .wait_timeout_while(guard, timeout, |t| t.step_index() <= after_step)
             .unwrap_or_else(PoisonError::into_inner);
-        if result.timed_out() && guard.step_index() <= after_step {
-            None
-        } else {
-            Some(guard.step_index())
-        }
+        if result.timed_out() && guard.step_index() <= after_step { None } else { Some(guard.step_index()) }
     }
 
     /// Waits for the next controller cycle after `after_cycle`; returns its index.
@@ -110,11 +100,7 @@ impl SharedTwin {
             .stepped
             .wait_timeout_while(guard, timeout, |t| t.cycle_index() <= after_cycle)
             .unwrap_or_else(PoisonError::into_inner);
-        if result.timed_out() && guard.cycle_index() <= after_cycle {
-            None
-        } else {
-            Some(guard.cycle_index())
-        }
+        if result.timed_out() && guard.cycle_index() <= after_cycle { None } else { Some(guard.cycle_index()) }
     }
 
     #[must_use]
@@ -138,15 +124,9 @@ impl Runner {
         let thread = {
             let twin = twin.clone();
             let stop = stop.clone();
-            std::thread::Builder::new()
-                .name("twin-physics".into())
-                .spawn(move || step_loop(&twin, &config, &stop))?
+            std::thread::Builder::new().name("twin-physics".into()).spawn(move || step_loop(&twin, &config, &stop))?
         };
-        Ok(Runner {
-            twin,
-            stop,
-            thread: Some(thread),
-        })
+        Ok(Runner { twin, stop, thread: Some(thread) })
     }
 
     #[must_use]
@@ -175,11 +155,7 @@ impl Drop for Runner {
 
 fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
     let dt = twin.with(|t| t.dt_s());
-    let speed = if config.speed.is_finite() && config.speed > 0.0 {
-        config.speed
-    } else {
-        1.0
-    };
+    let speed = if config.speed.is_finite() && config.speed > 0.0 { config.speed } else { 1.0 };
     let period = Duration::from_secs_f64(dt / speed);
     let max_lag = Duration::from_secs_f64(config.max_lag_s.max(dt));
     let report = Duration::from_secs_f64(config.report_period_s.max(0.1));
@@ -223,11 +199,7 @@ fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
                 steps,
                 sim_time_s: sim_time,
                 real_time_factor: sim / wall.as_secs_f64(),
-                capacity_factor: if window_busy.is_zero() {
-                    0.0
-                } else {
-                    sim / window_busy.as_secs_f64()
-                },
+                capacity_factor: if window_busy.is_zero() { 0.0 } else { sim / window_busy.as_secs_f64() },
                 mean_step_us: window_busy.as_secs_f64() * 1e6 / window_steps.max(1) as f64,
                 max_step_us: window_max.as_secs_f64() * 1e6,
                 behind_events: behind,
@@ -241,11 +213,7 @@ fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
                 "twin physics"
             );
             if stats.real_time_factor < 0.95 * speed {
-                tracing::warn!(
-                    rtf = stats.real_time_factor,
-                    wanted = speed,
-                    "twin physics is slower than requested"
-                );
+                tracing::warn!(rtf = stats.real_time_factor, wanted = speed, "twin physics is slower than requested");
             }
             *relock(twin.shared.stats.lock()) = stats;
             window_start = Instant::now();

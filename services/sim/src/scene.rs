@@ -90,9 +90,7 @@ impl std::str::FromStr for ObjectConfig {
             "O1" => Ok(ObjectConfig::O1),
             "O2" => Ok(ObjectConfig::O2),
             "O3" => Ok(ObjectConfig::O3),
-            other => Err(format!(
-                "unknown object configuration '{other}' (expected O1, O2 or O3)"
-            )),
+            other => Err(format!("unknown object configuration '{other}' (expected O1, O2 or O3)")),
         }
     }
 }
@@ -173,11 +171,7 @@ impl Scene {
         let ext = object.world_half_extent_m();
         let [bx, by] = layout.base_center_xy_m;
         let plate_top = layout.base_plate_thickness_m;
-        let inner = Vector3::new(
-            ext.x + layout.edge_clearance_m,
-            ext.y + layout.edge_clearance_m,
-            0.0,
-        );
+        let inner = Vector3::new(ext.x + layout.edge_clearance_m, ext.y + layout.edge_clearance_m, 0.0);
         let wall_t = layout.edge_wall_thickness_m;
         let edge_h = object.edge_height_m();
         let wall_half_z = 0.5 * (plate_top + edge_h);
@@ -216,35 +210,14 @@ impl Scene {
                 half_extent_m: Vector3::new(inner.x, 0.5 * wall_t, wall_half_z),
             });
         }
-        let box_start = Isometry3::from_parts(
-            Translation3::new(bx, by, plate_top + ext.z),
-            object.box_rotation(),
-        );
-        let dir = Vector3::new(
-            layout.target_direction_xy[0],
-            layout.target_direction_xy[1],
-            0.0,
-        );
-        let dir = if dir.norm() > 1e-9 {
-            dir.normalize()
-        } else {
-            Vector3::y()
-        };
+        let box_start = Isometry3::from_parts(Translation3::new(bx, by, plate_top + ext.z), object.box_rotation());
+        let dir = Vector3::new(layout.target_direction_xy[0], layout.target_direction_xy[1], 0.0);
+        let dir = if dir.norm() > 1e-9 { dir.normalize() } else { Vector3::y() };
         let target_pose = Isometry3::from_parts(
-            Translation3::new(
-                bx + TARGET_OFFSET_M * dir.x,
-                by + TARGET_OFFSET_M * dir.y,
-                0.0,
-            ),
+            Translation3::new(bx + TARGET_OFFSET_M * dir.x, by + TARGET_OFFSET_M * dir.y, 0.0),
             UnitQuaternion::identity(),
         );
-        Scene {
-            object,
-            statics,
-            box_start,
-            target_pose,
-            target_footprint_m: [2.0 * ext.x, 2.0 * ext.y],
-        }
+        Scene { object, statics, box_start, target_pose, target_footprint_m: [2.0 * ext.x, 2.0 * ext.y] }
     }
 }
 
@@ -261,43 +234,22 @@ mod tests {
             (xy, e.z)
         };
         let (o1, h1) = fp(ObjectConfig::O1);
-        assert!(
-            (o1[0] - 0.055).abs() < 1e-9
-                && (o1[1] - 0.155).abs() < 1e-9
-                && (h1 - 0.0825).abs() < 1e-9
-        );
+        assert!((o1[0] - 0.055).abs() < 1e-9 && (o1[1] - 0.155).abs() < 1e-9 && (h1 - 0.0825).abs() < 1e-9);
         let (o2, h2) = fp(ObjectConfig::O2);
-        assert!(
-            (o2[0] - 0.0825).abs() < 1e-9
-                && (o2[1] - 0.155).abs() < 1e-9
-                && (h2 - 0.055).abs() < 1e-9
-        );
+        assert!((o2[0] - 0.0825).abs() < 1e-9 && (o2[1] - 0.155).abs() < 1e-9 && (h2 - 0.055).abs() < 1e-9);
         let (o3, h3) = fp(ObjectConfig::O3);
-        assert!(
-            (o3[0] - 0.055).abs() < 1e-9
-                && (o3[1] - 0.0825).abs() < 1e-9
-                && (h3 - 0.155).abs() < 1e-9
-        );
+        assert!((o3[0] - 0.055).abs() < 1e-9 && (o3[1] - 0.0825).abs() < 1e-9 && (h3 - 0.155).abs() < 1e-9);
     }
 
     #[test]
     fn target_is_22_cm_from_the_object_and_edges_are_as_in_the_paper() {
         for o in ObjectConfig::ALL {
             let s = Scene::build(o, &SceneLayout::default());
-            let d = (s.target_pose.translation.vector.xy() - s.box_start.translation.vector.xy())
-                .norm();
+            let d = (s.target_pose.translation.vector.xy() - s.box_start.translation.vector.xy()).norm();
             assert!((d - 0.22).abs() < 1e-9);
-            let wall = s
-                .statics
-                .iter()
-                .find(|b| b.name == "edge_y_plus")
-                .expect("wall");
+            let wall = s.statics.iter().find(|b| b.name == "edge_y_plus").expect("wall");
             let top = wall.center_m.z + wall.half_extent_m.z;
-            let plate = s
-                .statics
-                .iter()
-                .find(|b| b.name == "base_plate")
-                .expect("plate");
+            let plate = s.statics.iter().find(|b| b.name == "base_plate").expect("plate");
             let plate_top = plate.center_m.z + plate.half_extent_m.z;
             assert!((top - plate_top - o.edge_height_m()).abs() < 1e-9);
         }

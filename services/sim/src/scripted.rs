@@ -68,8 +68,7 @@ impl GraspPlan {
             0.0, 1.0, 0.0, //
             -1.0, 0.0, 0.0,
         );
-        let palm_rotation =
-            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+        let palm_rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
         let height = match object {
             ObjectConfig::O1 | ObjectConfig::O3 => 0.07,
             // The thumb reaches deeper than the fingers: higher, so both hold the 5.5 cm side
@@ -123,8 +122,7 @@ impl GraspScript {
         let chain = Chain::new(urdf, "palm")?;
         let base = twin.base_pose();
         let start = twin.box_start_pose();
-        let top = start.translation.vector
-            + Vector3::new(0.0, 0.0, twin.scene().object.world_half_extent_m().z);
+        let top = start.translation.vector + Vector3::new(0.0, 0.0, twin.scene().object.world_half_extent_m().z);
         let palm_at = |lift: f64| {
             base.inverse()
                 * Isometry3::from_parts(
@@ -134,34 +132,26 @@ impl GraspScript {
         };
         let home = twin.config().arm.home_rad;
         let solve = |target: &Isometry3<f64>, seed: &[f64]| -> Result<[f64; ARM_DOF], SimError> {
-            let q = chain.inverse(target, seed).ok_or_else(|| {
-                SimError::Command(format!("no arm solution for the palm at {target}"))
-            })?;
+            let q = chain
+                .inverse(target, seed)
+                .ok_or_else(|| SimError::Command(format!("no arm solution for the palm at {target}")))?;
             let mut out = [0.0; ARM_DOF];
             out.copy_from_slice(&q[..ARM_DOF]);
             Ok(out)
         };
         // The arm configuration with the most clearance above the table: the wrist above the
         // hand, the forearm high (the UR5 reaches a pose in up to eight ways).
-        let clearance_chains: Vec<Chain> = [
-            "forearm_link",
-            "wrist_1_link",
-            "wrist_2_link",
-            "wrist_3_link",
-        ]
-        .iter()
-        .filter_map(|l| Chain::new(urdf, l).ok())
-        .collect();
+        let clearance_chains: Vec<Chain> = ["forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link"]
+            .iter()
+            .filter_map(|l| Chain::new(urdf, l).ok())
+            .collect();
         let clearance = |q: &[f64; ARM_DOF]| {
-            clearance_chains
-                .iter()
-                .map(|c| (base * c.forward(q)).translation.z)
-                .fold(f64::INFINITY, f64::min)
+            clearance_chains.iter().map(|c| (base * c.forward(q)).translation.z).fold(f64::INFINITY, f64::min)
         };
         let mut best: Option<([f64; ARM_DOF], f64)> = None;
         for shoulder in [-1.3, -1.9, -2.4] {
             for elbow in [1.0, 1.9, 2.5] {
-                for wrist1 in [-1.571, -3.14, 0.0] {
+                for wrist1 in [-1.571, -std::f64::consts::PI, 0.0] {
                     for wrist2 in [-1.571, 1.571] {
                         let seed = [home[0], shoulder, elbow, wrist1, wrist2, home[5]];
                         if let Ok(q) = solve(&palm_at(plan.approach_height_m), &seed) {
@@ -174,19 +164,10 @@ impl GraspScript {
                 }
             }
         }
-        let (approach, _) =
-            best.ok_or_else(|| SimError::Command("no arm solution for the approach pose".into()))?;
+        let (approach, _) = best.ok_or_else(|| SimError::Command("no arm solution for the approach pose".into()))?;
         let grasp = solve(&palm_at(0.0), &approach)?;
         let lift = solve(&palm_at(plan.lift_m), &grasp)?;
-        Ok(GraspScript {
-            hand_target: plan.open_rad,
-            plan,
-            home,
-            approach,
-            grasp,
-            lift,
-            t0_s: twin.time_s(),
-        })
+        Ok(GraspScript { hand_target: plan.open_rad, plan, home, approach, grasp, lift, t0_s: twin.time_s() })
     }
 
     /// The phase at the twin's time, and the time spent in it.
@@ -246,16 +227,14 @@ impl GraspScript {
     pub fn command(&mut self, twin: &mut Twin) -> Result<(), SimError> {
         let (phase, t) = self.phase(twin);
         let step = twin.step_index();
-        let steps_per_cycle = (twin.config().physics_hz / twin.config().arm.cycle_hz)
-            .round()
-            .max(1.0);
+        let steps_per_cycle = (twin.config().physics_hz / twin.config().arm.cycle_hz).round().max(1.0);
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        if step % (steps_per_cycle as u64) == 0 {
+        if step.is_multiple_of(steps_per_cycle as u64) {
             twin.set_arm_target(self.arm_target(phase, t))?;
         }
         let hand_every = (0.003 * twin.config().physics_hz).round().max(1.0);
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        if step % (hand_every as u64) == 0 {
+        if step.is_multiple_of(hand_every as u64) {
             let p = &self.plan;
             let s = match phase {
                 Phase::Approach | Phase::Descend => 0.0,
@@ -267,9 +246,9 @@ impl GraspScript {
             }
             let hand = twin.hand_state();
             let mut tau = [0.0; HAND_DOF];
+            #[allow(clippy::needless_range_loop)] // parallel arrays indexed by joint
             for i in 0..HAND_DOF {
-                tau[i] = (p.kp_nm_rad * (self.hand_target[i] - hand.q_rad[i])
-                    - p.kd_nm_s_rad * hand.qd_rad_s[i])
+                tau[i] = (p.kp_nm_rad * (self.hand_target[i] - hand.q_rad[i]) - p.kd_nm_s_rad * hand.qd_rad_s[i])
                     .clamp(-p.max_torque_nm, p.max_torque_nm);
             }
             twin.set_hand_torques(tau)?;

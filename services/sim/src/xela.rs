@@ -52,7 +52,14 @@ pub struct XelaEmulatorConfig {
 
 impl Default for XelaEmulatorConfig {
     fn default() -> Self {
-        Self { listen: "127.0.0.1:5000".into(), rate_hz: 100.0, raw_offset_counts: None, model: None, send_calibrated: false, max_clients: 8 }
+        Self {
+            listen: "127.0.0.1:5000".into(),
+            rate_hz: 100.0,
+            raw_offset_counts: None,
+            model: None,
+            send_calibrated: false,
+            max_clients: 8,
+        }
     }
 }
 
@@ -126,21 +133,32 @@ impl XelaEmulator {
         if layout.sensors.is_empty() {
             return Err(SimError::NoRobot);
         }
-        let std_listener = std::net::TcpListener::bind(&cfg.listen).map_err(|e| SimError::Config(format!("xela emulation: binding {}: {e}", cfg.listen)))?;
+        let std_listener = std::net::TcpListener::bind(&cfg.listen)
+            .map_err(|e| SimError::Config(format!("xela emulation: binding {}: {e}", cfg.listen)))?;
         let local_addr = std_listener.local_addr().map_err(|e| SimError::Config(format!("xela emulation: {e}")))?;
         std_listener.set_nonblocking(true).map_err(|e| SimError::Config(format!("xela emulation: {e}")))?;
-        let shared = Arc::new(Shared { stop: AtomicBool::new(false), streaming: AtomicBool::new(true), generation: AtomicU64::new(0), clients: AtomicU64::new(0), counters: XelaCounters::default() });
+        let shared = Arc::new(Shared {
+            stop: AtomicBool::new(false),
+            streaming: AtomicBool::new(true),
+            generation: AtomicU64::new(0),
+            clients: AtomicU64::new(0),
+            counters: XelaCounters::default(),
+        });
         let (tx, _) = broadcast::channel::<Arc<str>>(64);
         let welcome: Arc<str> = Arc::from(encode_welcome(&layout.sensors, wall_s()));
 
         let mut threads = Vec::new();
         let io = {
             let (shared, tx, max) = (Arc::clone(&shared), tx.clone(), cfg.max_clients);
-            std::thread::Builder::new().name("xela-server".into()).spawn(move || serve(&shared, std_listener, &tx, &welcome, max))
+            std::thread::Builder::new()
+                .name("xela-server".into())
+                .spawn(move || serve(&shared, std_listener, &tx, &welcome, max))
         };
         let emit = {
             let (shared, cfg) = (Arc::clone(&shared), cfg.clone());
-            std::thread::Builder::new().name("xela-emitter".into()).spawn(move || emit_loop(&shared, &twin, &cfg, &layout, &tx))
+            std::thread::Builder::new()
+                .name("xela-emitter".into())
+                .spawn(move || emit_loop(&shared, &twin, &cfg, &layout, &tx))
         };
         for t in [io, emit] {
             match t {
@@ -194,7 +212,13 @@ impl Drop for XelaEmulator {
     }
 }
 
-fn emit_loop(s: &Shared, twin: &SharedTwin, cfg: &XelaEmulatorConfig, layout: &Layout, tx: &broadcast::Sender<Arc<str>>) {
+fn emit_loop(
+    s: &Shared,
+    twin: &SharedTwin,
+    cfg: &XelaEmulatorConfig,
+    layout: &Layout,
+    tx: &broadcast::Sender<Arc<str>>,
+) {
     let period = 1.0 / cfg.rate_hz;
     let dt = twin.with(|t| t.dt_s());
     let mut last = twin.with(|t| t.step_index());
@@ -243,7 +267,13 @@ fn emit_loop(s: &Shared, twin: &SharedTwin, cfg: &XelaEmulatorConfig, layout: &L
         number += 1;
         #[allow(clippy::cast_possible_truncation)]
         let sensors: Vec<SensorOut<'_>> = (0..n)
-            .map(|k| SensorOut { key: k as u32 + 1, model: &layout.model, time_s: t, raw: &raw[k], calibrated: if cfg.send_calibrated { Some(&cal[k]) } else { None } })
+            .map(|k| SensorOut {
+                key: k as u32 + 1,
+                model: &layout.model,
+                time_s: t,
+                raw: &raw[k],
+                calibrated: if cfg.send_calibrated { Some(&cal[k]) } else { None },
+            })
             .collect();
         encode_frame(&mut text, number, t, &sensors);
         s.counters.frames.fetch_add(1, Relaxed);
@@ -252,7 +282,13 @@ fn emit_loop(s: &Shared, twin: &SharedTwin, cfg: &XelaEmulatorConfig, layout: &L
     }
 }
 
-fn serve(s: &Arc<Shared>, listener: std::net::TcpListener, tx: &broadcast::Sender<Arc<str>>, welcome: &Arc<str>, max_clients: usize) {
+fn serve(
+    s: &Arc<Shared>,
+    listener: std::net::TcpListener,
+    tx: &broadcast::Sender<Arc<str>>,
+    welcome: &Arc<str>,
+    max_clients: usize,
+) {
     let rt = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
         Ok(rt) => rt,
         Err(e) => {
@@ -298,9 +334,17 @@ fn serve(s: &Arc<Shared>, listener: std::net::TcpListener, tx: &broadcast::Sende
     });
 }
 
-async fn client(s: &Shared, tcp: tokio::net::TcpStream, mut rx: broadcast::Receiver<Arc<str>>, welcome: &str) -> Result<(), String> {
+async fn client(
+    s: &Shared,
+    tcp: tokio::net::TcpStream,
+    mut rx: broadcast::Receiver<Arc<str>>,
+    welcome: &str,
+) -> Result<(), String> {
     let generation = s.generation.load(Relaxed);
-    let ws = tokio::time::timeout(Duration::from_secs(5), tokio_tungstenite::accept_async(tcp)).await.map_err(|_| "handshake timed out".to_owned())?.map_err(|e| e.to_string())?;
+    let ws = tokio::time::timeout(Duration::from_secs(5), tokio_tungstenite::accept_async(tcp))
+        .await
+        .map_err(|_| "handshake timed out".to_owned())?
+        .map_err(|e| e.to_string())?;
     let (mut sink, mut stream) = ws.split();
     sink.send(WsMessage::text(welcome.to_owned())).await.map_err(|e| e.to_string())?;
     let mut tick = tokio::time::interval(Duration::from_millis(50));

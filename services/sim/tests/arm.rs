@@ -5,10 +5,7 @@
 use teleop_sim::{ARM_DOF, ObjectConfig, StopReason, Twin, TwinConfig};
 
 fn twin(cycle_hz: f64) -> Twin {
-    let mut cfg = TwinConfig {
-        object: ObjectConfig::O1,
-        ..TwinConfig::default()
-    };
+    let mut cfg = TwinConfig { object: ObjectConfig::O1, ..TwinConfig::default() };
     cfg.arm.cycle_hz = cycle_hz;
     Twin::new(cfg).expect("twin builds")
 }
@@ -44,6 +41,7 @@ fn a_feasible_servo_stream_is_tracked_within_a_milliradian_at_125_and_500_hz() {
             t.set_arm_target(target).expect("finite");
             t.step_n(n);
             let s = t.arm_state();
+            #[allow(clippy::needless_range_loop)] // parallel arrays indexed by joint
             for i in 0..ARM_DOF {
                 worst = worst.max((s.q_rad[i] - target[i]).abs());
                 peak_speed = peak_speed.max(s.qd_rad_s[i].abs());
@@ -119,11 +117,7 @@ fn pressing_into_the_table_raises_a_protective_stop_and_freezes_the_arm() {
         start_tcp_z,
         s.tcp_pose.translation.z
     );
-    assert!(
-        s.stop_force_n > t.config().arm.protective_stop_force_n,
-        "stop at {} N",
-        s.stop_force_n
-    );
+    assert!(s.stop_force_n > t.config().arm.protective_stop_force_n, "stop at {} N", s.stop_force_n);
     let held = s.q_rad;
     q[1] += 0.5;
     for _ in 0..50 {
@@ -132,10 +126,7 @@ fn pressing_into_the_table_raises_a_protective_stop_and_freezes_the_arm() {
     }
     let after = t.arm_state().q_rad;
     for i in 0..ARM_DOF {
-        assert!(
-            (after[i] - held[i]).abs() < 1e-3,
-            "joint {i} moved while stopped"
-        );
+        assert!((after[i] - held[i]).abs() < 1e-3, "joint {i} moved while stopped");
     }
     assert!(stopped_at.is_some());
     t.unlock_protective_stop();

@@ -5,12 +5,7 @@ use nalgebra::{Point3, Vector3};
 use teleop_sim::{ObjectConfig, Twin, TwinConfig};
 
 fn twin(object: ObjectConfig, seed: u64) -> Twin {
-    Twin::new(TwinConfig {
-        object,
-        seed,
-        ..TwinConfig::default()
-    })
-    .expect("twin builds")
+    Twin::new(TwinConfig { object, seed, ..TwinConfig::default() }).expect("twin builds")
 }
 
 #[test]
@@ -37,9 +32,7 @@ fn the_box_rests_on_the_base_plate_inside_the_raised_edge() {
         let half = object.world_half_extent_m();
         let bottom = gt.object_pose.translation.z - half.z;
         assert!((bottom - 0.01).abs() < 1e-3, "{object}: bottom at {bottom}");
-        let d = (gt.target_pose.translation.vector.xy()
-            - t.scene().box_start.translation.vector.xy())
-        .norm();
+        let d = (gt.target_pose.translation.vector.xy() - t.scene().box_start.translation.vector.xy()).norm();
         assert!((d - 0.22).abs() < 1e-9);
     }
 }
@@ -51,25 +44,17 @@ fn pushed_over_its_edge_the_standing_box_topples_and_the_ground_truth_shows_it()
     let start = t.ground_truth().object_pose;
     // A push near the top, across the narrow side: the box pivots over the base's 3 cm edge.
     let top = start.translation.vector + Vector3::new(0.0, 0.0, 0.07);
-    t.push_object(Vector3::new(0.0, 4.0, 0.0), Point3::from(top), 0.25)
-        .expect("push accepted");
+    t.push_object(Vector3::new(0.0, 4.0, 0.0), Point3::from(top), 0.25).expect("push accepted");
     t.step_n(6000);
     let gt = t.ground_truth();
     let tilt = gt.tilt_from(&start.rotation);
-    assert!(
-        tilt > 1.2,
-        "tilt {tilt} rad: the box should lie on its side"
-    );
+    assert!(tilt > 1.2, "tilt {tilt} rad: the box should lie on its side");
     assert!(
         gt.object_pose.translation.z < start.translation.z - 0.03,
         "centre dropped: {}",
         gt.object_pose.translation.z
     );
-    assert!(
-        gt.linear_velocity_m_s.norm() < 0.05,
-        "settled: {} m/s",
-        gt.linear_velocity_m_s.norm()
-    );
+    assert!(gt.linear_velocity_m_s.norm() < 0.05, "settled: {} m/s", gt.linear_velocity_m_s.norm());
 }
 
 #[test]
@@ -78,8 +63,7 @@ fn a_gentle_push_does_not_topple_the_lying_box() {
     t.step_n(200);
     let start = t.ground_truth().object_pose;
     let top = start.translation.vector + Vector3::new(0.0, 0.0, 0.02);
-    t.push_object(Vector3::new(0.0, 1.0, 0.0), Point3::from(top), 0.1)
-        .expect("push accepted");
+    t.push_object(Vector3::new(0.0, 1.0, 0.0), Point3::from(top), 0.1).expect("push accepted");
     t.step_n(2000);
     let gt = t.ground_truth();
     assert!(gt.tilt_from(&start.rotation) < 0.05);
@@ -88,13 +72,7 @@ fn a_gentle_push_does_not_topple_the_lying_box() {
 #[test]
 fn bad_pushes_are_refused() {
     let mut t = twin(ObjectConfig::O1, 0);
-    assert!(
-        t.push_object(Vector3::new(f64::NAN, 0.0, 0.0), Point3::origin(), 0.1)
-            .is_err()
-    );
-    assert!(
-        t.push_object(Vector3::zeros(), Point3::origin(), -1.0)
-            .is_err()
-    );
+    assert!(t.push_object(Vector3::new(f64::NAN, 0.0, 0.0), Point3::origin(), 0.1).is_err());
+    assert!(t.push_object(Vector3::zeros(), Point3::origin(), -1.0).is_err());
     assert_eq!(t.rejected_commands, 2);
 }

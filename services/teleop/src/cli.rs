@@ -5,7 +5,11 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 #[derive(Debug, Parser)]
-#[command(name = "teleop", version, about = "Blind bilateral tactile telemanipulation: leader and follower sites, digital twin, tools")]
+#[command(
+    name = "teleop",
+    version,
+    about = "Blind bilateral tactile telemanipulation: leader and follower sites, digital twin, tools"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,

@@ -20,6 +20,7 @@ pub struct TeleopConfig {
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
+#[derive(Default)]
 pub struct SiteConfig {
     pub bus: BusConfig,
     /// Services to start with `teleop up`; empty means the site's default set.
@@ -60,27 +61,6 @@ pub struct SiteConfig {
     /// used where `services` lists "recorder".
     #[serde(default)]
     pub recorder: teleop_recorder::RecorderConfig,
-}
-
-impl Default for SiteConfig {
-    fn default() -> Self {
-        Self {
-            bus: BusConfig::default(),
-            services: Vec::new(),
-            monitor: MonitorConfig::default(),
-            vr: teleop_vr_bridge::VrBridgeConfig::default(),
-            devices: teleop_virtuose::DevicesConfig::default(),
-            operator: teleop_leader::OperatorConfig::default(),
-            haptics: teleop_leader::HapticsConfig::default(),
-            gp: teleop_follower::gp_estimator::GpEstimatorConfig::default(),
-            arm: teleop_follower::arm_control::ArmControlConfig::default(),
-            twin: teleop_sim::ur_controller::service::TwinServiceConfig::default(),
-            hand: teleop_follower::hand_control::HandControlConfig::default(),
-            tactile: teleop_follower::tactile::TactileServiceConfig::default(),
-            contacts: teleop_follower::contact_detector::ContactDetectorConfig::default(),
-            recorder: teleop_recorder::RecorderConfig::default(),
-        }
-    }
 }
 
 impl TeleopConfig {

@@ -61,7 +61,11 @@ fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
 
 #[test]
 fn demo_runs_for_a_duration_and_exits_cleanly() {
-    let mut child = teleop().args(["demo", "--duration", "3", "--status-period", "1"]).stdout(Stdio::piped()).spawn().expect("spawn");
+    let mut child = teleop()
+        .args(["demo", "--duration", "3", "--status-period", "1"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("spawn");
     let rx = lines_of(&mut child);
     let mut seen = Vec::new();
     wait_for_line(&rx, "teleop demo: the whole system on loopback", &mut seen);

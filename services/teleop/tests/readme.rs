@@ -19,14 +19,22 @@ fn readme_shows_the_two_setup_commands() {
 fn readme_documents_every_key_with_its_type() {
     let text = readme();
     for (key, type_name, qos) in keys::catalogue() {
-        let documented = key.replace("teleop/leader/monitor", "teleop/<site>/monitor").replace("teleop/follower/monitor", "teleop/<site>/monitor");
-        let documented = documented.replace("teleop/leader/<service>", "teleop/<site>/<service>").replace("teleop/follower/<service>", "teleop/<site>/<service>");
+        let documented = key
+            .replace("teleop/leader/monitor", "teleop/<site>/monitor")
+            .replace("teleop/follower/monitor", "teleop/<site>/monitor");
+        let documented = documented
+            .replace("teleop/leader/<service>", "teleop/<site>/<service>")
+            .replace("teleop/follower/<service>", "teleop/<site>/<service>");
         let short_type = type_name.trim_start_matches("teleop.v1.");
         let row = text
             .lines()
             .find(|l| l.starts_with(&format!("| `{documented}` |")))
             .unwrap_or_else(|| panic!("README has no row for {documented}"));
         assert!(row.contains(&format!("`{short_type}`")), "row of {documented} names {short_type}: {row}");
-        assert!(row.contains(&format!("| {} |", qos.as_str())), "row of {documented} gives QoS {}: {row}", qos.as_str());
+        assert!(
+            row.contains(&format!("| {} |", qos.as_str())),
+            "row of {documented} gives QoS {}: {row}",
+            qos.as_str()
+        );
     }
 }

@@ -68,22 +68,11 @@ fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
 #[test]
 fn sigkill_mid_trial_loses_at_most_one_second() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .expect("runtime");
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let port = free_loopback_port().expect("port");
-    let bus = rt
-        .block_on(Bus::open(
-            Site::Follower,
-            &BusConfig::loopback_listener(port),
-        ))
-        .expect("bus");
+    let bus = rt.block_on(Bus::open(Site::Follower, &BusConfig::loopback_listener(port))).expect("bus");
     let stop = Arc::new(AtomicBool::new(false));
-    let trial = rt
-        .block_on(bus.publisher(&keys::TRIAL_STATE, "trial"))
-        .expect("pub");
+    let trial = rt.block_on(bus.publisher(&keys::TRIAL_STATE, "trial")).expect("pub");
     let (trial_stamps, t0) = publish_at(
         trial,
         10.0,
@@ -95,45 +84,26 @@ fn sigkill_mid_trial_loses_at_most_one_second() {
         Arc::clone(&stop),
     );
     let (arm_stamps, t1) = publish_at(
-        rt.block_on(bus.publisher(&keys::ARM_STATE, "arm"))
-            .expect("pub"),
+        rt.block_on(bus.publisher(&keys::ARM_STATE, "arm")).expect("pub"),
         500.0,
-        || v1::ArmState {
-            joint_positions_rad: vec![0.1; 6],
-            ..Default::default()
-        },
+        || v1::ArmState { joint_positions_rad: vec![0.1; 6], ..Default::default() },
         Arc::clone(&stop),
     );
     let (hand_stamps, t2) = publish_at(
-        rt.block_on(bus.publisher(&keys::HAND_STATE, "hand"))
-            .expect("pub"),
+        rt.block_on(bus.publisher(&keys::HAND_STATE, "hand")).expect("pub"),
         333.0,
-        || v1::HandState {
-            joint_positions_rad: vec![0.2; 16],
-            ..Default::default()
-        },
+        || v1::HandState { joint_positions_rad: vec![0.2; 16], ..Default::default() },
         Arc::clone(&stop),
     );
     let (mesh_stamps, t3) = publish_at(
-        rt.block_on(bus.publisher(&keys::SHAPE_MESH, "gp"))
-            .expect("pub"),
+        rt.block_on(bus.publisher(&keys::SHAPE_MESH, "gp")).expect("pub"),
         20.0,
-        || v1::ShapeMesh {
-            vertices_m: (0..25_000).map(|k| k as f32 * 1e-4).collect(),
-            ..Default::default()
-        },
+        || v1::ShapeMesh { vertices_m: (0..25_000).map(|k| k as f32 * 1e-4).collect(), ..Default::default() },
         Arc::clone(&stop),
     );
 
     let mut child = Command::new(env!("CARGO_BIN_EXE_teleop"))
-        .args([
-            "record",
-            "--site",
-            "follower",
-            "-e",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--out",
-        ])
+        .args(["record", "--site", "follower", "-e", &format!("tcp/127.0.0.1:{port}"), "--out"])
         .arg(dir.path())
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
@@ -141,9 +111,7 @@ fn sigkill_mid_trial_loses_at_most_one_second() {
         .expect("teleop record starts");
     let file = dir.path().join("d1-s1-O1-r1.mcap");
     // Mid-trial: the trial's file has been growing for a while.
-    wait_for("the trial file", || {
-        std::fs::metadata(&file).is_ok_and(|m| m.len() > 500_000)
-    });
+    wait_for("the trial file", || std::fs::metadata(&file).is_ok_and(|m| m.len() > 500_000));
     std::thread::sleep(Duration::from_secs(2));
     let killed_ns = now_ns();
     child.kill().expect("SIGKILL");
@@ -160,39 +128,24 @@ fn sigkill_mid_trial_loses_at_most_one_second() {
     assert!(!overview.complete, "a killed recording has no footer");
     let mut seqs: std::collections::BTreeMap<String, Vec<u64>> = Default::default();
     let (n, end) = read::for_each_message(&file, |m| {
-        let h = HeaderOnly::decode(&m.data[..])
-            .expect("decodes")
-            .header
-            .expect("header");
+        let h = HeaderOnly::decode(&m.data[..]).expect("decodes").header.expect("header");
         seqs.entry(m.channel.topic.clone()).or_default().push(h.seq);
         ControlFlow::Continue(())
     })
     .expect("recoverable");
     assert!(matches!(end, ReadEnd::Truncated(_)), "{end:?}");
-    assert!(
-        overview.metadata.iter().any(|(name, _)| name == "trial"),
-        "the trial metadata survives"
-    );
+    assert!(overview.metadata.iter().any(|(name, _)| name == "trial"), "the trial metadata survives");
     for (key, stamps) in [
         (keys::ARM_STATE.key(), &arm_stamps),
         (keys::HAND_STATE.key(), &hand_stamps),
         (keys::SHAPE_MESH.key(), &mesh_stamps),
         (keys::TRIAL_STATE.key(), &trial_stamps),
     ] {
-        let got = seqs
-            .get(&key)
-            .unwrap_or_else(|| panic!("{key}: nothing recovered"));
+        let got = seqs.get(&key).unwrap_or_else(|| panic!("{key}: nothing recovered"));
         let (first, last) = (got[0], *got.last().expect("non-empty"));
-        assert_eq!(
-            got,
-            &(first..=last).collect::<Vec<u64>>(),
-            "{key}: a hole in the recovered messages"
-        );
+        assert_eq!(got, &(first..=last).collect::<Vec<u64>>(), "{key}: a hole in the recovered messages");
         let stamps = stamps.lock().expect("lock");
-        let lost = stamps
-            .iter()
-            .find(|(seq, _)| *seq == last + 1)
-            .expect("publishing went on after the kill");
+        let lost = stamps.iter().find(|(seq, _)| *seq == last + 1).expect("publishing went on after the kill");
         let lost_before_kill_ms = (killed_ns - lost.1) as f64 / 1e6;
         eprintln!(
             "{key}: {} recovered, first lost was published {lost_before_kill_ms:.0} ms before the kill",
@@ -205,24 +158,16 @@ fn sigkill_mid_trial_loses_at_most_one_second() {
     }
 
     if let Some(python) = python_with_mcap() {
-        let script =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../recorder/tests/python/validate_mcap.py");
-        let out = Command::new(python)
-            .arg(script)
-            .args(["--recover", "--json"])
-            .arg(&file)
-            .output()
-            .expect("python runs");
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../recorder/tests/python/validate_mcap.py");
+        let out =
+            Command::new(python).arg(script).args(["--recover", "--json"]).arg(&file).output().expect("python runs");
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(
             out.status.success(),
             "Python cannot recover the file: {stdout} {}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert!(
-            stdout.contains(&format!("\"messages\": {n}")),
-            "Python recovers {stdout}, Rust {n}"
-        );
+        assert!(stdout.contains(&format!("\"messages\": {n}")), "Python recovers {stdout}, Rust {n}");
         assert!(stdout.contains("\"complete\": false"), "{stdout}");
     }
     rt.block_on(bus.close()).expect("close");
@@ -230,10 +175,8 @@ fn sigkill_mid_trial_loses_at_most_one_second() {
 
 fn python_with_mcap() -> Option<String> {
     let python = std::env::var("TELEOP_PYTHON").unwrap_or_else(|_| "python3".into());
-    let ok = Command::new(&python)
-        .args(["-c", "import mcap, mcap_protobuf"])
-        .output()
-        .is_ok_and(|o| o.status.success());
+    let ok =
+        Command::new(&python).args(["-c", "import mcap, mcap_protobuf"]).output().is_ok_and(|o| o.status.success());
     if ok {
         return Some(python);
     }

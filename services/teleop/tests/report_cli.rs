@@ -13,45 +13,26 @@ fn report(trials: &Path, out: &Path) -> (bool, String) {
         .arg(out)
         .output()
         .expect("teleop runs");
-    (
-        o.status.success(),
-        format!(
-            "{}{}",
-            String::from_utf8_lossy(&o.stdout),
-            String::from_utf8_lossy(&o.stderr)
-        ),
-    )
+    (o.status.success(), format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)))
 }
 
 #[test]
 fn a_good_file_gives_the_whole_report() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let trials =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../analysis/tests/fixtures/unbalanced.csv");
+    let trials = Path::new(env!("CARGO_MANIFEST_DIR")).join("../analysis/tests/fixtures/unbalanced.csv");
     let out = dir.path().join("report");
     let (ok, text) = report(&trials, &out);
     assert!(ok, "{text}");
     for f in teleop_analysis::report::FILES {
-        let len = std::fs::metadata(out.join(f))
-            .unwrap_or_else(|_| panic!("{f} written"))
-            .len();
+        let len = std::fs::metadata(out.join(f)).unwrap_or_else(|_| panic!("{f} written")).len();
         assert!(len > 100, "{f} is {len} bytes");
     }
     let t1 = std::fs::read_to_string(out.join("table1.md")).expect("table1");
-    assert!(
-        t1.contains("O1 Day 1") && t1.contains("3/15") && t1.contains("18/90"),
-        "{t1}"
-    );
+    assert!(t1.contains("O1 Day 1") && t1.contains("3/15") && t1.contains("18/90"), "{t1}");
     let t2 = std::fs::read_to_string(out.join("table2_anova.csv")).expect("table2");
-    assert!(
-        t2.contains("failures,C(Day),") && t2.contains("Residual"),
-        "{t2}"
-    );
+    assert!(t2.contains("failures,C(Day),") && t2.contains("Residual"), "{t2}");
     let svg = std::fs::read_to_string(out.join("fig4_placements.svg")).expect("fig4");
-    assert!(
-        svg.matches("<polygon").count() > 72,
-        "targets and placed outlines"
-    );
+    assert!(svg.matches("<polygon").count() > 72, "targets and placed outlines");
 }
 
 #[test]

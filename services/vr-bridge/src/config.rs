@@ -185,28 +185,17 @@ impl VrBridgeConfig {
     /// Checks what serde cannot.
     pub fn validate(&self) -> Result<(), String> {
         let positive = |v: f64, what: &str| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(format!("{what} must be > 0 (got {v})"))
-            }
+            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(format!("{what} must be > 0 (got {v})")) }
         };
         positive(self.state_rate_hz, "state_rate_hz")?;
-        positive(
-            self.controller.command_rate_hz,
-            "controller.command_rate_hz",
-        )?;
+        positive(self.controller.command_rate_hz, "controller.command_rate_hz")?;
         positive(self.controller.position_scale, "controller.position_scale")?;
         positive(self.controller.max_step_m, "controller.max_step_m")?;
-        positive(
-            self.controller.vibration_full_scale_n,
-            "controller.vibration_full_scale_n",
-        )?;
+        positive(self.controller.vibration_full_scale_n, "controller.vibration_full_scale_n")?;
         if self.max_client_message_bytes < 64 {
             return Err("max_client_message_bytes must be at least 64".into());
         }
-        if (0..3).any(|i| self.controller.input_box_min_m[i] >= self.controller.input_box_max_m[i])
-        {
+        if (0..3).any(|i| self.controller.input_box_min_m[i] >= self.controller.input_box_max_m[i]) {
             return Err("controller.input_box_min_m must be below input_box_max_m".into());
         }
         Ok(())
@@ -231,8 +220,7 @@ mod tests {
         let c: VrBridgeConfig = toml::from_str("state_rate_hz = 0.0").expect("parses");
         assert!(c.validate().is_err());
         let c: VrBridgeConfig =
-            toml::from_str("[https]\nhostnames = ['192.168.1.20']\n[controller]\nenabled = true")
-                .expect("parses");
+            toml::from_str("[https]\nhostnames = ['192.168.1.20']\n[controller]\nenabled = true").expect("parses");
         assert_eq!(c.https.expect("https").listen, "0.0.0.0:8443");
         assert!(c.controller.enabled);
     }

@@ -69,10 +69,7 @@ fn isometry(c: &ControllerInput) -> Isometry3<f64> {
 impl Controller {
     #[must_use]
     pub fn new(config: ControllerConfig) -> Self {
-        Self {
-            config,
-            state: Mutex::new(State::default()),
-        }
+        Self { config, state: Mutex::new(State::default()) }
     }
 
     #[must_use]
@@ -120,14 +117,8 @@ impl Controller {
         tcp: Option<Isometry3<f64>>,
         now: Instant,
     ) -> Result<InputVerdict, FrameError> {
-        let mut s = self
-            .state
-            .lock()
-            .map_err(|_| FrameError::Invalid("controller state poisoned".into()))?;
-        let fresh_owner = s.owner.filter(|_| {
-            s.last
-                .is_some_and(|(t, _)| now.duration_since(t) < self.timeout() * 4)
-        });
+        let mut s = self.state.lock().map_err(|_| FrameError::Invalid("controller state poisoned".into()))?;
+        let fresh_owner = s.owner.filter(|_| s.last.is_some_and(|(t, _)| now.duration_since(t) < self.timeout() * 4));
         match fresh_owner {
             Some(o) if o != client => return Ok(InputVerdict::NotOwner),
             Some(_) => {}
@@ -140,25 +131,19 @@ impl Controller {
         let (lo, hi) = (self.config.input_box_min_m, self.config.input_box_max_m);
         if c.tracked && (0..3).any(|i| !(lo[i]..=hi[i]).contains(&f64::from(c.position_m[i]))) {
             s.clutch = None;
-            return Err(FrameError::Invalid(format!(
-                "controller position {:?} outside the input box",
-                c.position_m
-            )));
+            return Err(FrameError::Invalid(format!("controller position {:?} outside the input box", c.position_m)));
         }
         if let Some((t, prev)) = s.last
             && prev.tracked
             && c.tracked
             && now.duration_since(t) < self.timeout()
         {
-            let step = (Vector3::from(c.position_m.map(f64::from))
-                - Vector3::from(prev.position_m.map(f64::from)))
-            .norm();
+            let step =
+                (Vector3::from(c.position_m.map(f64::from)) - Vector3::from(prev.position_m.map(f64::from))).norm();
             if step > self.config.max_step_m {
                 s.clutch = None;
                 s.last = Some((now, c));
-                return Err(FrameError::Invalid(format!(
-                    "controller jumped {step:.3} m in one sample"
-                )));
+                return Err(FrameError::Invalid(format!("controller jumped {step:.3} m in one sample")));
             }
         }
         s.last = Some((now, c));
@@ -168,15 +153,12 @@ impl Controller {
             if s.clutch.is_none() {
                 // Anchor on the arm's own report; else on the last target we commanded.
                 if let Some(anchor) = tcp.or(s.target) {
-                    s.clutch = Some(Clutch {
-                        controller_at_engage: pose,
-                        target_at_engage: anchor,
-                    });
+                    s.clutch = Some(Clutch { controller_at_engage: pose, target_at_engage: anchor });
                 }
             }
             if let Some(cl) = s.clutch {
-                let dp = (pose.translation.vector - cl.controller_at_engage.translation.vector)
-                    * self.config.position_scale;
+                let dp =
+                    (pose.translation.vector - cl.controller_at_engage.translation.vector) * self.config.position_scale;
                 let dr = pose.rotation * cl.controller_at_engage.rotation.inverse();
                 s.target = Some(Isometry3::from_parts(
                     Translation3::from(cl.target_at_engage.translation.vector + dp),
@@ -200,9 +182,7 @@ impl Controller {
                 hand_enable: false,
             };
         };
-        let fresh = s
-            .last
-            .is_some_and(|(t, _)| now.duration_since(t) < self.timeout());
+        let fresh = s.last.is_some_and(|(t, _)| now.duration_since(t) < self.timeout());
         if !fresh && s.clutch.take().is_some() {
             s.holding = true;
         }
@@ -226,53 +206,27 @@ mod tests {
     use super::*;
 
     fn sample(seq: u32, grip: bool, p: [f32; 3]) -> ControllerInput {
-        ControllerInput {
-            seq,
-            grip,
-            tracked: true,
-            trigger: 0.25,
-            position_m: p,
-            orientation: [0.0, 0.0, 0.0, 1.0],
-        }
+        ControllerInput { seq, grip, tracked: true, trigger: 0.25, position_m: p, orientation: [0.0, 0.0, 0.0, 1.0] }
     }
 
     #[test]
     fn clutch_moves_the_target_by_the_controller_displacement() {
-        let c = Controller::new(ControllerConfig {
-            enabled: true,
-            ..ControllerConfig::default()
-        });
+        let c = Controller::new(ControllerConfig { enabled: true, ..ControllerConfig::default() });
         let t0 = Instant::now();
         let tcp = Isometry3::translation(0.5, 0.1, 0.3);
-        assert_eq!(
-            c.input(1, sample(1, false, [0.0, 0.0, 1.0]), Some(tcp), t0),
-            Ok(InputVerdict::Accepted)
-        );
+        assert_eq!(c.input(1, sample(1, false, [0.0, 0.0, 1.0]), Some(tcp), t0), Ok(InputVerdict::Accepted));
         let cmd = c.commands(t0);
-        assert!(
-            !cmd.arm_enable && cmd.target.is_none(),
-            "no clutch, no target"
-        );
+        assert!(!cmd.arm_enable && cmd.target.is_none(), "no clutch, no target");
         assert!(cmd.hand_enable);
         let h = cmd.hand_targets_rad.expect("hand targets");
         assert!((h[1] - 0.25 * 1.2).abs() < 1e-9);
-        c.input(1, sample(2, true, [0.0, 0.0, 1.0]), Some(tcp), t0)
-            .expect("engage");
-        c.input(
-            1,
-            sample(3, true, [0.05, 0.0, 1.02]),
-            Some(tcp),
-            t0 + Duration::from_millis(10),
-        )
-        .expect("move");
+        c.input(1, sample(2, true, [0.0, 0.0, 1.0]), Some(tcp), t0).expect("engage");
+        c.input(1, sample(3, true, [0.05, 0.0, 1.02]), Some(tcp), t0 + Duration::from_millis(10)).expect("move");
         let cmd = c.commands(t0 + Duration::from_millis(11));
         assert!(cmd.arm_enable);
         let p = cmd.target.expect("target").translation.vector;
         assert!((p - Vector3::new(0.55, 0.1, 0.32)).norm() < 1e-6, "{p}");
-        assert_eq!(
-            c.flags_for(1),
-            crate::wire::CONTROL_OWNER | crate::wire::CONTROL_CLUTCH
-        );
+        assert_eq!(c.flags_for(1), crate::wire::CONTROL_OWNER | crate::wire::CONTROL_CLUTCH);
     }
 
     #[test]
@@ -280,54 +234,23 @@ mod tests {
         let c = Controller::new(ControllerConfig::default());
         let t0 = Instant::now();
         let tcp = Some(Isometry3::translation(0.5, 0.0, 0.3));
-        c.input(1, sample(1, true, [0.0, 0.0, 1.0]), tcp, t0)
-            .expect("engage");
-        assert_eq!(
-            c.input(2, sample(1, true, [0.0, 0.0, 1.0]), tcp, t0),
-            Ok(InputVerdict::NotOwner)
-        );
-        let jump = c.input(
-            1,
-            sample(2, true, [0.5, 0.0, 1.0]),
-            tcp,
-            t0 + Duration::from_millis(10),
-        );
+        c.input(1, sample(1, true, [0.0, 0.0, 1.0]), tcp, t0).expect("engage");
+        assert_eq!(c.input(2, sample(1, true, [0.0, 0.0, 1.0]), tcp, t0), Ok(InputVerdict::NotOwner));
+        let jump = c.input(1, sample(2, true, [0.5, 0.0, 1.0]), tcp, t0 + Duration::from_millis(10));
         assert!(jump.is_err(), "a 0.5 m jump in 10 ms is a glitch");
+        assert!(!c.commands(t0 + Duration::from_millis(11)).arm_enable, "the glitch released the clutch");
         assert!(
-            !c.commands(t0 + Duration::from_millis(11)).arm_enable,
-            "the glitch released the clutch"
-        );
-        assert!(
-            c.input(
-                1,
-                sample(3, true, [9.0, 0.0, 1.0]),
-                tcp,
-                t0 + Duration::from_millis(20)
-            )
-            .is_err(),
+            c.input(1, sample(3, true, [9.0, 0.0, 1.0]), tcp, t0 + Duration::from_millis(20)).is_err(),
             "outside the box"
         );
-        c.input(
-            1,
-            sample(4, true, [0.5, 0.0, 1.0]),
-            tcp,
-            t0 + Duration::from_millis(500),
-        )
-        .expect("re-engage after a pause");
+        c.input(1, sample(4, true, [0.5, 0.0, 1.0]), tcp, t0 + Duration::from_millis(500))
+            .expect("re-engage after a pause");
         assert!(c.commands(t0 + Duration::from_millis(501)).arm_enable);
         let later = c.commands(t0 + Duration::from_secs(2));
-        assert!(
-            !later.arm_enable && later.arm_hold && !later.hand_enable,
-            "stale input holds"
-        );
+        assert!(!later.arm_enable && later.arm_hold && !later.hand_enable, "stale input holds");
         // The owner timed out: another page may take over.
         assert_eq!(
-            c.input(
-                2,
-                sample(1, false, [0.0, 0.0, 1.0]),
-                tcp,
-                t0 + Duration::from_secs(3)
-            ),
+            c.input(2, sample(1, false, [0.0, 0.0, 1.0]), tcp, t0 + Duration::from_secs(3)),
             Ok(InputVerdict::Accepted)
         );
     }

@@ -25,10 +25,7 @@ pub enum FrameError {
 #[derive(Debug, thiserror::Error)]
 pub enum RobotError {
     #[error("reading URDF {path}: {source}")]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Read { path: PathBuf, source: std::io::Error },
     #[error("parsing URDF: {0}")]
     Parse(String),
     #[error("URDF has no root link (every link is a child)")]
@@ -43,10 +40,7 @@ pub enum BridgeError {
     #[error("bus: {0}")]
     Bus(#[from] teleop_bus::BusError),
     #[error("binding {addr}: {source}")]
-    Bind {
-        addr: String,
-        source: std::io::Error,
-    },
+    Bind { addr: String, source: std::io::Error },
     #[error("TLS: {0}")]
     Tls(String),
     #[error("configuration: {0}")]

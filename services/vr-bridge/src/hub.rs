@@ -66,19 +66,10 @@ impl Counters {
             ("meshes_forwarded", self.meshes_forwarded.load(Relaxed)),
             ("meshes_refused", self.meshes_refused.load(Relaxed)),
             ("bad_client_frames", self.bad_client_frames.load(Relaxed)),
-            (
-                "oversized_client_frames",
-                self.oversized_client_frames.load(Relaxed),
-            ),
-            (
-                "clients_dropped_for_bad_input",
-                self.clients_dropped_for_bad_input.load(Relaxed),
-            ),
+            ("oversized_client_frames", self.oversized_client_frames.load(Relaxed)),
+            ("clients_dropped_for_bad_input", self.clients_dropped_for_bad_input.load(Relaxed)),
             ("controller_inputs", self.controller_inputs.load(Relaxed)),
-            (
-                "controller_inputs_ignored",
-                self.controller_inputs_ignored.load(Relaxed),
-            ),
+            ("controller_inputs_ignored", self.controller_inputs_ignored.load(Relaxed)),
             ("events_lagged", self.events_lagged.load(Relaxed)),
         ]
     }
@@ -109,22 +100,13 @@ pub struct Hub {
 
 impl std::fmt::Debug for Hub {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "Hub({} clients)",
-            self.counters.clients_now.load(Relaxed)
-        )
+        write!(f, "Hub({} clients)", self.counters.clients_now.load(Relaxed))
     }
 }
 
 impl Hub {
     #[must_use]
-    pub fn new(
-        hello: Bytes,
-        robot: Bytes,
-        controller: Option<Controller>,
-        config: &crate::VrBridgeConfig,
-    ) -> Self {
+    pub fn new(hello: Bytes, robot: Bytes, controller: Option<Controller>, config: &crate::VrBridgeConfig) -> Self {
         Self {
             hello,
             robot,
@@ -160,9 +142,6 @@ impl Hub {
 
     /// Mesh frames written out since the last call (oldest first).
     pub fn take_mesh_timings(&self) -> Vec<MeshSent> {
-        self.mesh_sent
-            .lock()
-            .map(|mut q| q.drain(..).collect())
-            .unwrap_or_default()
+        self.mesh_sent.lock().map(|mut q| q.drain(..).collect()).unwrap_or_default()
     }
 }

@@ -45,10 +45,7 @@ pub struct Shared {
 impl Shared {
     #[must_use]
     pub fn new(model: Option<(crate::robot::RobotModel, usize)>) -> Self {
-        Self {
-            model,
-            ..Self::default()
-        }
+        Self { model, ..Self::default() }
     }
 
     /// Pose of the commanded link from the arm's latest joint positions, if they are fresh.
@@ -62,10 +59,7 @@ impl Shared {
 }
 
 /// Waits for the next message or shutdown.
-async fn next<M: teleop_msgs::Stamped>(
-    sub: &teleop_bus::Subscriber<M>,
-    shutdown: &Shutdown,
-) -> Option<M> {
+async fn next<M: teleop_msgs::Stamped>(sub: &teleop_bus::Subscriber<M>, shutdown: &Shutdown) -> Option<M> {
     tokio::select! {
         () = shutdown.wait() => None,
         m = sub.recv() => Some(m),
@@ -84,45 +78,15 @@ pub async fn start(
     let stale = Duration::from_millis(config.stale_after_ms);
     let period = Duration::from_secs_f64(1.0 / config.state_rate_hz);
 
-    let arm = bus
-        .subscriber(
-            &keys::ARM_STATE,
-            SubscribeOptions::latest().stale_after(stale),
-        )
-        .await?;
-    let hand = bus
-        .subscriber(
-            &keys::HAND_STATE,
-            SubscribeOptions::latest().stale_after(stale),
-        )
-        .await?;
-    let mesh = bus
-        .subscriber(&keys::SHAPE_MESH, SubscribeOptions::latest())
-        .await?;
-    let trial = bus
-        .subscriber(
-            &keys::TRIAL_STATE,
-            SubscribeOptions::latest().stale_after(Duration::from_secs(2)),
-        )
-        .await?;
-    let forces = bus
-        .subscriber(
-            &keys::FINGER_FORCES,
-            SubscribeOptions::latest().stale_after(stale),
-        )
-        .await?;
-    let events = bus
-        .subscriber(&keys::ARM_EVENTS, SubscribeOptions::default())
-        .await?;
-    let monitor = bus
-        .subscriber(&keys::monitor_stats(bus.site()), SubscribeOptions::latest())
-        .await?;
-    let ages = [
-        Arc::clone(arm.stats()),
-        Arc::clone(hand.stats()),
-        Arc::clone(mesh.stats()),
-        Arc::clone(trial.stats()),
-    ];
+    let arm = bus.subscriber(&keys::ARM_STATE, SubscribeOptions::latest().stale_after(stale)).await?;
+    let hand = bus.subscriber(&keys::HAND_STATE, SubscribeOptions::latest().stale_after(stale)).await?;
+    let mesh = bus.subscriber(&keys::SHAPE_MESH, SubscribeOptions::latest()).await?;
+    let trial =
+        bus.subscriber(&keys::TRIAL_STATE, SubscribeOptions::latest().stale_after(Duration::from_secs(2))).await?;
+    let forces = bus.subscriber(&keys::FINGER_FORCES, SubscribeOptions::latest().stale_after(stale)).await?;
+    let events = bus.subscriber(&keys::ARM_EVENTS, SubscribeOptions::default()).await?;
+    let monitor = bus.subscriber(&keys::monitor_stats(bus.site()), SubscribeOptions::latest()).await?;
+    let ages = [Arc::clone(arm.stats()), Arc::clone(hand.stats()), Arc::clone(mesh.stats()), Arc::clone(trial.stats())];
     let stale_limit_s = stale.as_secs_f64();
 
     {
@@ -135,8 +99,7 @@ pub async fn start(
                     a.received_at = Some(Instant::now());
                 }
                 let stamp = m.header.as_ref().map_or(0, |h| h.stamp_ns);
-                if let Ok(f) = wire::encode_joints(Kind::Arm, stamp, m.mode, &m.joint_positions_rad)
-                {
+                if let Ok(f) = wire::encode_joints(Kind::Arm, stamp, m.mode, &m.joint_positions_rad) {
                     hub.arm.send_replace(Some(f));
                 }
                 // The latest-wins queue keeps the newest state while we sleep.
@@ -149,9 +112,7 @@ pub async fn start(
         tasks.spawn(async move {
             while let Some(m) = next(&hand, &sd).await {
                 let stamp = m.header.as_ref().map_or(0, |h| h.stamp_ns);
-                if let Ok(f) =
-                    wire::encode_joints(Kind::Hand, stamp, m.mode, &m.joint_positions_rad)
-                {
+                if let Ok(f) = wire::encode_joints(Kind::Hand, stamp, m.mode, &m.joint_positions_rad) {
                     hub.hand.send_replace(Some(f));
                 }
                 tokio::time::sleep(period).await;
@@ -167,11 +128,7 @@ pub async fn start(
                     Ok(frame) => {
                         hub.counters.meshes_forwarded.fetch_add(1, Relaxed);
                         let stamp_ns = m.header.as_ref().map_or(0, |h| h.stamp_ns);
-                        hub.mesh.send_replace(Some(MeshOut {
-                            frame,
-                            revision: m.revision,
-                            stamp_ns,
-                        }));
+                        hub.mesh.send_replace(Some(MeshOut { frame, revision: m.revision, stamp_ns }));
                     }
                     Err(e) => {
                         hub.counters.meshes_refused.fetch_add(1, Relaxed);
@@ -221,11 +178,7 @@ pub async fn start(
                         _ => {}
                     }
                     let name = K::try_from(e.kind).map_or("unknown event", |k| k.as_str_name());
-                    s.last = if e.detail.is_empty() {
-                        name.to_owned()
-                    } else {
-                        format!("{name}: {}", e.detail)
-                    };
+                    s.last = if e.detail.is_empty() { name.to_owned() } else { format!("{name}: {}", e.detail) };
                 }
                 if let Ok(f) = wire::encode_arm_event(&e) {
                     // No page connected is not an error.
@@ -245,12 +198,8 @@ pub async fn start(
         });
     }
     {
-        let (hub, shared, sd, controller_input) = (
-            Arc::clone(hub),
-            Arc::clone(shared),
-            shutdown.clone(),
-            config.controller.enabled,
-        );
+        let (hub, shared, sd, controller_input) =
+            (Arc::clone(hub), Arc::clone(shared), shutdown.clone(), config.controller.enabled);
         let peer = bus.site().peer();
         tasks.spawn(async move {
             let mut tick = tokio::time::interval(Duration::from_millis(500));
@@ -259,11 +208,8 @@ pub async fn start(
                     () = sd.wait() => break,
                     _ = tick.tick() => {}
                 }
-                let ages_s = ages
-                    .each_ref()
-                    .map(|s| s.age_s().map_or(-1.0, |a| a as f32));
-                let status =
-                    compose_status(&shared, &hub, peer, ages_s, stale_limit_s, controller_input);
+                let ages_s = ages.each_ref().map(|s| s.age_s().map_or(-1.0, |a| a as f32));
+                let status = compose_status(&shared, &hub, peer, ages_s, stale_limit_s, controller_input);
                 if let Ok(f) = wire::encode_status(&status) {
                     hub.status.send_replace(Some(f));
                 }
@@ -296,19 +242,10 @@ fn compose_status(
             }
             s.link_degraded = link.degraded;
         }
-        s.stale.extend(
-            stats
-                .streams
-                .iter()
-                .filter(|st| st.stale)
-                .map(|st| st.key.clone()),
-        );
+        s.stale.extend(stats.streams.iter().filter(|st| st.stale).map(|st| st.key.clone()));
     }
     // The bridge's own view: arm and hand must be fresh; mesh and trial change only on events.
-    for (age, key) in ages_s[..2]
-        .iter()
-        .zip([keys::ARM_STATE.key(), keys::HAND_STATE.key()])
-    {
+    for (age, key) in ages_s[..2].iter().zip([keys::ARM_STATE.key(), keys::HAND_STATE.key()]) {
         if f64::from(*age) > stale_limit_s && !s.stale.contains(&key) {
             s.stale.push(key);
         }
@@ -352,10 +289,7 @@ pub async fn start_controller_publisher(
         let mut tick = tokio::time::interval(period);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let log = RateLimiter::new(Duration::from_secs(5));
-        let mut arm_msg = v1::ArmCommand {
-            frame,
-            ..Default::default()
-        };
+        let mut arm_msg = v1::ArmCommand { frame, ..Default::default() };
         let mut hand_msg = v1::HandCommand::default();
         loop {
             tokio::select! {

@@ -52,11 +52,7 @@ impl Addresses {
     /// The page address to open on this host.
     #[must_use]
     pub fn page_url(&self) -> String {
-        let host = if self.http.ip().is_unspecified() {
-            "127.0.0.1".to_owned()
-        } else {
-            self.http.ip().to_string()
-        };
+        let host = if self.http.ip().is_unspecified() { "127.0.0.1".to_owned() } else { self.http.ip().to_string() };
         format!("http://{host}:{}/", self.http.port())
     }
 }
@@ -93,19 +89,12 @@ pub struct VrBridge {
 impl VrBridge {
     #[must_use]
     pub fn new(config: VrBridgeConfig) -> Self {
-        Self {
-            config,
-            addresses: watch::Sender::new(None),
-            hub: watch::Sender::new(None),
-        }
+        Self { config, addresses: watch::Sender::new(None), hub: watch::Sender::new(None) }
     }
 
     #[must_use]
     pub fn handle(&self) -> VrBridgeHandle {
-        VrBridgeHandle {
-            addresses: self.addresses.subscribe(),
-            hub: self.hub.subscribe(),
-        }
+        VrBridgeHandle { addresses: self.addresses.subscribe(), hub: self.hub.subscribe() }
     }
 
     fn hello(&self, robot_error: Option<&str>) -> serde_json::Value {
@@ -137,11 +126,7 @@ impl VrBridge {
         let cfg = &self.config;
         let urdf = robot::resolve(&cfg.urdf);
         let mut command_model = None;
-        let (robot_json, robot_issue) = match robot::RobotModel::from_file(
-            &urdf,
-            &cfg.arm_joints,
-            &cfg.hand_joints,
-        ) {
+        let (robot_json, robot_issue) = match robot::RobotModel::from_file(&urdf, &cfg.arm_joints, &cfg.hand_joints) {
             Ok(m) => {
                 match m.link(&cfg.controller.command_frame) {
                     Some(link) => command_model = Some((m.clone(), link)),
@@ -153,10 +138,7 @@ impl VrBridge {
                 info!(urdf = %m.source, links = m.links.len(), shapes = m.shapes.len(), arm = m.mapped(robot::JointSource::Arm),
                     hand = m.mapped(robot::JointSource::Hand), "robot model loaded");
                 if !m.unmapped.is_empty() {
-                    warn!(
-                        "joints not in the URDF (drawn at 0): {}",
-                        m.unmapped.join(", ")
-                    );
+                    warn!("joints not in the URDF (drawn at 0): {}", m.unmapped.join(", "));
                 }
                 (m.to_json(), None)
             }
@@ -167,10 +149,7 @@ impl VrBridge {
         };
         let hello = wire::encode_json(wire::Kind::Hello, &self.hello(robot_issue.as_deref()))?;
         let robot = wire::encode_json(wire::Kind::Robot, &robot_json)?;
-        let controller = cfg
-            .controller
-            .enabled
-            .then(|| controller::Controller::new(cfg.controller.clone()));
+        let controller = cfg.controller.enabled.then(|| controller::Controller::new(cfg.controller.clone()));
         let hub = Arc::new(hub::Hub::new(hello, robot, controller, cfg));
         let shared = Arc::new(ingest::Shared::new(command_model));
         let mut tasks = JoinSet::new();
@@ -180,14 +159,8 @@ impl VrBridge {
         let app = server::router(Arc::clone(&hub), Arc::clone(&shared), shutdown.clone());
         let http = TcpListener::bind(&cfg.listen)
             .await
-            .map_err(|source| BridgeError::Bind {
-                addr: cfg.listen.clone(),
-                source,
-            })?;
-        let http_addr = http.local_addr().map_err(|source| BridgeError::Bind {
-            addr: cfg.listen.clone(),
-            source,
-        })?;
+            .map_err(|source| BridgeError::Bind { addr: cfg.listen.clone(), source })?;
+        let http_addr = http.local_addr().map_err(|source| BridgeError::Bind { addr: cfg.listen.clone(), source })?;
         let mut https_addr = None;
         if let Some(h) = &cfg.https {
             let files = tls::cert_files(h)?;
@@ -195,17 +168,11 @@ impl VrBridge {
                 info!(cert = %files.cert.display(), names = ?tls::subject_names(&h.hostnames), "generated a self-signed certificate");
             }
             let tls_config = tls::server_config(&files)?;
-            let listener =
-                TcpListener::bind(&h.listen)
-                    .await
-                    .map_err(|source| BridgeError::Bind {
-                        addr: h.listen.clone(),
-                        source,
-                    })?;
-            https_addr = Some(listener.local_addr().map_err(|source| BridgeError::Bind {
-                addr: h.listen.clone(),
-                source,
-            })?);
+            let listener = TcpListener::bind(&h.listen)
+                .await
+                .map_err(|source| BridgeError::Bind { addr: h.listen.clone(), source })?;
+            https_addr =
+                Some(listener.local_addr().map_err(|source| BridgeError::Bind { addr: h.listen.clone(), source })?);
             let (app, sd) = (app.clone(), shutdown.clone());
             tasks.spawn(server::serve_https(listener, app, tls_config, sd));
         }
@@ -217,10 +184,7 @@ impl VrBridge {
                 }
             });
         }
-        let addresses = Addresses {
-            http: http_addr,
-            https: https_addr,
-        };
+        let addresses = Addresses { http: http_addr, https: https_addr };
         info!(page = %addresses.page_url(), https = ?https_addr, controller_input = cfg.controller.enabled, "vr bridge listening");
         self.addresses.send_replace(Some(addresses));
         self.hub.send_replace(Some(Arc::clone(&hub)));
@@ -234,23 +198,15 @@ impl VrBridge {
                 _ = tick.tick() => {}
             }
             let issues: Vec<String> = robot_issue.iter().cloned().collect();
-            let state = if issues.is_empty() {
-                HealthState::Ok
-            } else {
-                HealthState::Warn
-            };
+            let state = if issues.is_empty() { HealthState::Ok } else { HealthState::Warn };
             if let Err(e) = health.report(state, issues, &hub.counters.snapshot()).await {
                 warn!("health report: {e}");
             }
         }
-        let _ = health
-            .report(HealthState::Stopped, Vec::new(), &hub.counters.snapshot())
-            .await;
+        let _ = health.report(HealthState::Stopped, Vec::new(), &hub.counters.snapshot()).await;
         // Servers and sessions end on the same shutdown; give them a moment, then stop.
-        let _ = tokio::time::timeout(Duration::from_secs(2), async {
-            while tasks.join_next().await.is_some() {}
-        })
-        .await;
+        let _ =
+            tokio::time::timeout(Duration::from_secs(2), async { while tasks.join_next().await.is_some() {} }).await;
         tasks.abort_all();
         Ok(())
     }
@@ -262,8 +218,6 @@ impl Service for VrBridge {
     }
 
     async fn run(self, bus: Bus, shutdown: Shutdown) -> Result<(), ServiceError> {
-        self.run_inner(bus, shutdown)
-            .await
-            .map_err(|e| Box::new(e) as ServiceError)
+        self.run_inner(bus, shutdown).await.map_err(|e| Box::new(e) as ServiceError)
     }
 }

@@ -31,16 +31,8 @@ fn lat_long(triangles: usize, center: [f32; 3], radius: f32, theta_max: f32) -> 
         let theta = theta_max * i as f32 / rings as f32;
         for j in 0..=segments {
             let phi = std::f32::consts::TAU * j as f32 / segments as f32;
-            let n = [
-                theta.sin() * phi.cos(),
-                theta.sin() * phi.sin(),
-                theta.cos(),
-            ];
-            m.vertices.extend([
-                center[0] + radius * n[0],
-                center[1] + radius * n[1],
-                center[2] + radius * n[2],
-            ]);
+            let n = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
+            m.vertices.extend([center[0] + radius * n[0], center[1] + radius * n[1], center[2] + radius * n[2]]);
             m.normals.extend(n);
         }
     }

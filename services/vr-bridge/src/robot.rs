@@ -86,14 +86,8 @@ pub fn resolve(path: &Path) -> PathBuf {
     if path.is_absolute() || path.exists() {
         return path.to_path_buf();
     }
-    let in_tree = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .join(path);
-    if in_tree.exists() {
-        in_tree
-    } else {
-        path.to_path_buf()
-    }
+    let in_tree = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(path);
+    if in_tree.exists() { in_tree } else { path.to_path_buf() }
 }
 
 fn pose_of(p: &urdf_rs::Pose) -> ([f64; 3], [f64; 3]) {
@@ -103,14 +97,8 @@ fn pose_of(p: &urdf_rs::Pose) -> ([f64; 3], [f64; 3]) {
 fn shape_of(g: &urdf_rs::Geometry) -> Option<Shape> {
     Some(match g {
         urdf_rs::Geometry::Box { size } => Shape::Box { size: size.0 },
-        urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder {
-            radius: *radius,
-            length: *length,
-        },
-        urdf_rs::Geometry::Capsule { radius, length } => Shape::Capsule {
-            radius: *radius,
-            length: *length,
-        },
+        urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder { radius: *radius, length: *length },
+        urdf_rs::Geometry::Capsule { radius, length } => Shape::Capsule { radius: *radius, length: *length },
         urdf_rs::Geometry::Sphere { radius } => Shape::Sphere { radius: *radius },
         urdf_rs::Geometry::Mesh { .. } => return None,
     })
@@ -130,42 +118,26 @@ fn find_joint(urdf: &urdf_rs::Robot, name: &str) -> Option<String> {
 }
 
 impl RobotModel {
-    pub fn from_file(
-        path: &Path,
-        arm_joints: &[String],
-        hand_joints: &[String],
-    ) -> Result<Self, RobotError> {
-        let text = std::fs::read_to_string(path).map_err(|source| RobotError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+    pub fn from_file(path: &Path, arm_joints: &[String], hand_joints: &[String]) -> Result<Self, RobotError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| RobotError::Read { path: path.to_path_buf(), source })?;
         let mut model = Self::from_urdf_str(&text, arm_joints, hand_joints)?;
         model.source = path.display().to_string();
         Ok(model)
     }
 
-    pub fn from_urdf_str(
-        text: &str,
-        arm_joints: &[String],
-        hand_joints: &[String],
-    ) -> Result<Self, RobotError> {
+    pub fn from_urdf_str(text: &str, arm_joints: &[String], hand_joints: &[String]) -> Result<Self, RobotError> {
         let urdf = urdf_rs::read_from_string(text).map_err(|e| RobotError::Parse(e.to_string()))?;
         let links: Vec<String> = urdf.links.iter().map(|l| l.name.clone()).collect();
         let link_index = |name: &str, joint: &str| {
             links
                 .iter()
                 .position(|l| l == name)
-                .ok_or_else(|| RobotError::UnknownLink {
-                    joint: joint.into(),
-                    link: name.into(),
-                })
+                .ok_or_else(|| RobotError::UnknownLink { joint: joint.into(), link: name.into() })
         };
         let mut source_of = std::collections::HashMap::new();
         let mut unmapped = Vec::new();
-        for (src, names) in [
-            (JointSource::Arm, arm_joints),
-            (JointSource::Hand, hand_joints),
-        ] {
+        for (src, names) in [(JointSource::Arm, arm_joints), (JointSource::Hand, hand_joints)] {
             for (i, n) in names.iter().enumerate() {
                 match find_joint(&urdf, n) {
                     Some(found) => {
@@ -178,9 +150,7 @@ impl RobotModel {
         let mut raw = Vec::with_capacity(urdf.joints.len());
         for j in &urdf.joints {
             let kind = match j.joint_type {
-                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => {
-                    JointKind::Revolute
-                }
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => JointKind::Revolute,
                 urdf_rs::JointType::Prismatic => JointKind::Prismatic,
                 // Floating, planar and spherical joints have no single position: drawn fixed.
                 _ => JointKind::Fixed,
@@ -194,17 +164,11 @@ impl RobotModel {
                 xyz,
                 rpy,
                 axis: j.axis.xyz.0,
-                source: if kind == JointKind::Fixed {
-                    None
-                } else {
-                    source_of.get(&j.name).copied()
-                },
+                source: if kind == JointKind::Fixed { None } else { source_of.get(&j.name).copied() },
                 mimic: None,
             });
         }
-        let is_child: Vec<bool> = (0..links.len())
-            .map(|l| raw.iter().any(|j| j.child == l))
-            .collect();
+        let is_child: Vec<bool> = (0..links.len()).map(|l| raw.iter().any(|j| j.child == l)).collect();
         let root = is_child.iter().position(|c| !c).ok_or(RobotError::NoRoot)?;
         // Breadth-first from the root, so every joint comes after the joint that poses its parent.
         let mut order = Vec::with_capacity(raw.len());
@@ -223,18 +187,13 @@ impl RobotModel {
                 && let Some(pos) = order.iter().position(|&i| i == k)
                 && let Some(target) = joints.iter().position(|x| x.name == m.joint)
             {
-                joints[pos].mimic =
-                    Some((target, m.multiplier.unwrap_or(1.0), m.offset.unwrap_or(0.0)));
+                joints[pos].mimic = Some((target, m.multiplier.unwrap_or(1.0), m.offset.unwrap_or(0.0)));
             }
         }
         let mut shapes = Vec::new();
         let mut skipped_meshes = 0;
         for (li, l) in urdf.links.iter().enumerate() {
-            let collision: Vec<_> = l
-                .collision
-                .iter()
-                .map(|c| (&c.origin, &c.geometry))
-                .collect();
+            let collision: Vec<_> = l.collision.iter().map(|c| (&c.origin, &c.geometry)).collect();
             // Visual primitives only where a link has no collision geometry at all.
             let geometry = if collision.is_empty() {
                 l.visual.iter().map(|v| (&v.origin, &v.geometry)).collect()
@@ -245,36 +204,19 @@ impl RobotModel {
                 match shape_of(g) {
                     Some(shape) => {
                         let (xyz, rpy) = pose_of(origin);
-                        shapes.push(LinkShape {
-                            link: li,
-                            xyz,
-                            rpy,
-                            shape,
-                        });
+                        shapes.push(LinkShape { link: li, xyz, rpy, shape });
                     }
                     None => skipped_meshes += 1,
                 }
             }
         }
-        Ok(Self {
-            name: urdf.name,
-            links,
-            joints,
-            shapes,
-            root,
-            source: String::new(),
-            skipped_meshes,
-            unmapped,
-        })
+        Ok(Self { name: urdf.name, links, joints, shapes, root, source: String::new(), skipped_meshes, unmapped })
     }
 
     /// Number of joints driven by each stream.
     #[must_use]
     pub fn mapped(&self, src: JointSource) -> usize {
-        self.joints
-            .iter()
-            .filter(|j| matches!(j.source, Some((s, _)) if s == src))
-            .count()
+        self.joints.iter().filter(|j| matches!(j.source, Some((s, _)) if s == src)).count()
     }
 
     /// Pose of every link in the root frame for these joint positions (missing values are 0).
@@ -301,16 +243,14 @@ impl RobotModel {
             let motion = match j.kind {
                 JointKind::Fixed => Isometry3::identity(),
                 JointKind::Revolute => match Unit::try_new(axis, 1e-9) {
-                    Some(a) => Isometry3::from_parts(
-                        Translation3::identity(),
-                        UnitQuaternion::from_axis_angle(&a, values[k]),
-                    ),
+                    Some(a) => {
+                        Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&a, values[k]))
+                    }
                     None => Isometry3::identity(),
                 },
-                JointKind::Prismatic => Isometry3::from_parts(
-                    Translation3::from(axis * values[k]),
-                    UnitQuaternion::identity(),
-                ),
+                JointKind::Prismatic => {
+                    Isometry3::from_parts(Translation3::from(axis * values[k]), UnitQuaternion::identity())
+                }
             };
             poses[j.child] = poses[j.parent] * origin * motion;
         }
@@ -348,29 +288,15 @@ mod tests {
 
     #[test]
     fn reads_tree_shapes_and_mapping() {
-        let arm = vec![
-            "shoulder_pan_joint".to_string(),
-            "missing_joint".to_string(),
-        ];
+        let arm = vec!["shoulder_pan_joint".to_string(), "missing_joint".to_string()];
         let hand = vec!["joint_0.0".to_string()];
         let m = RobotModel::from_urdf_str(TWO_LINK, &arm, &hand).expect("parses");
         assert_eq!(m.links[m.root], "base");
         assert_eq!(m.joints[0].name, "shoulder_pan_joint", "topological order");
-        assert_eq!(
-            m.shapes.len(),
-            3,
-            "collision primitives, visual box where no collision"
-        );
-        assert_eq!(
-            m.skipped_meshes, 1,
-            "the tool's visual mesh (upper's visual is shadowed by its collision)"
-        );
+        assert_eq!(m.shapes.len(), 3, "collision primitives, visual box where no collision");
+        assert_eq!(m.skipped_meshes, 1, "the tool's visual mesh (upper's visual is shadowed by its collision)");
         assert_eq!(m.mapped(JointSource::Arm), 1);
-        assert_eq!(
-            m.mapped(JointSource::Hand),
-            1,
-            "suffix match of a prefixed hand joint"
-        );
+        assert_eq!(m.mapped(JointSource::Hand), 1, "suffix match of a prefixed hand joint");
         assert_eq!(m.unmapped, vec!["missing_joint".to_string()]);
     }
 
@@ -382,22 +308,14 @@ mod tests {
         let p0 = m.link_poses(&[0.0], &[])[tool].translation.vector;
         assert!((p0 - Vector3::new(0.0, 0.0, 0.5)).norm() < 1e-12, "{p0}");
         // +90° about y swings the 0.4 m link from +z to +x.
-        let p1 = m.link_poses(&[std::f64::consts::FRAC_PI_2], &[])[tool]
-            .translation
-            .vector;
+        let p1 = m.link_poses(&[std::f64::consts::FRAC_PI_2], &[])[tool].translation.vector;
         assert!((p1 - Vector3::new(0.4, 0.0, 0.1)).norm() < 1e-9, "{p1}");
     }
 
     #[test]
     fn broken_urdf_is_an_error() {
-        assert!(matches!(
-            RobotModel::from_urdf_str("<robot", &[], &[]),
-            Err(RobotError::Parse(_))
-        ));
+        assert!(matches!(RobotModel::from_urdf_str("<robot", &[], &[]), Err(RobotError::Parse(_))));
         let bad = r#"<robot name="b"><link name="a"/><joint name="j" type="fixed"><parent link="a"/><child link="zz"/></joint></robot>"#;
-        assert!(matches!(
-            RobotModel::from_urdf_str(bad, &[], &[]),
-            Err(RobotError::UnknownLink { .. })
-        ));
+        assert!(matches!(RobotModel::from_urdf_str(bad, &[], &[]), Err(RobotError::UnknownLink { .. })));
     }
 }

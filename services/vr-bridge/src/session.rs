@@ -57,23 +57,8 @@ pub async fn run(socket: WebSocket, hub: Arc<Hub>, shared: Arc<Shared>, shutdown
     let (sink, stream) = socket.split();
     let (to_writer, from_reader) = mpsc::channel(16);
     let rejected = Arc::new(AtomicU64::new(0));
-    let reader = tokio::spawn(read_loop(
-        stream,
-        Arc::clone(&hub),
-        shared,
-        id,
-        to_writer,
-        Arc::clone(&rejected),
-    ));
-    write_loop(
-        Writer { sink, hub: &hub },
-        &hub,
-        id,
-        from_reader,
-        &rejected,
-        &shutdown,
-    )
-    .await;
+    let reader = tokio::spawn(read_loop(stream, Arc::clone(&hub), shared, id, to_writer, Arc::clone(&rejected)));
+    write_loop(Writer { sink, hub: &hub }, &hub, id, from_reader, &rejected, &shutdown).await;
     reader.abort();
     if let Some(c) = &hub.controller {
         c.disconnect(id);
@@ -173,10 +158,7 @@ async fn write_loop(
     let _ = w.sink.close().await;
 }
 
-async fn send_latest(
-    w: &mut Writer<'_>,
-    rx: &mut tokio::sync::watch::Receiver<Option<Bytes>>,
-) -> bool {
+async fn send_latest(w: &mut Writer<'_>, rx: &mut tokio::sync::watch::Receiver<Option<Bytes>>) -> bool {
     let f = rx.borrow_and_update().clone();
     match f {
         Some(f) => w.send(f).await,
@@ -208,10 +190,7 @@ async fn read_loop(
             Err(e) => {
                 // tungstenite refuses messages above the configured size before reading them.
                 let text = e.to_string();
-                if text.contains("too long")
-                    || text.contains("Space limit")
-                    || text.contains("capacity")
-                {
+                if text.contains("too long") || text.contains("Space limit") || text.contains("capacity") {
                     hub.counters.oversized_client_frames.fetch_add(1, Relaxed);
                 }
                 warn!(client = id, "page connection error: {text}");
@@ -221,14 +200,9 @@ async fn read_loop(
         let data = match msg {
             Message::Binary(b) => b,
             Message::Text(_) => {
-                reject(
-                    &mut bad,
-                    &FrameError::Malformed("text message (the protocol is binary)".into()),
-                );
+                reject(&mut bad, &FrameError::Malformed("text message (the protocol is binary)".into()));
                 if bad >= hub.max_bad_frames_per_client {
-                    hub.counters
-                        .clients_dropped_for_bad_input
-                        .fetch_add(1, Relaxed);
+                    hub.counters.clients_dropped_for_bad_input.fetch_add(1, Relaxed);
                     break;
                 }
                 continue;
@@ -243,14 +217,9 @@ async fn read_loop(
             }
             Ok(ClientFrame::Controller(input)) => {
                 let Some(controller) = &hub.controller else {
-                    reject(
-                        &mut bad,
-                        &FrameError::Invalid("controller input is disabled on this bridge".into()),
-                    );
+                    reject(&mut bad, &FrameError::Invalid("controller input is disabled on this bridge".into()));
                     if bad >= hub.max_bad_frames_per_client {
-                        hub.counters
-                            .clients_dropped_for_bad_input
-                            .fetch_add(1, Relaxed);
+                        hub.counters.clients_dropped_for_bad_input.fetch_add(1, Relaxed);
                         break;
                     }
                     continue;
@@ -269,13 +238,8 @@ async fn read_loop(
             Err(e) => reject(&mut bad, &e),
         }
         if bad >= hub.max_bad_frames_per_client {
-            hub.counters
-                .clients_dropped_for_bad_input
-                .fetch_add(1, Relaxed);
-            warn!(
-                client = id,
-                bad, "page disconnected: too many invalid frames"
-            );
+            hub.counters.clients_dropped_for_bad_input.fetch_add(1, Relaxed);
+            warn!(client = id, bad, "page disconnected: too many invalid frames");
             break;
         }
     }

@@ -73,10 +73,7 @@ impl SyntheticScene {
 /// Where the ray from the box's bottom centre along unit `n` (n.z ≥ 0) leaves the box.
 fn box_exit(n: [f64; 3], half: [f64; 3]) -> f64 {
     let bounds = [half[0], half[1], 2.0 * half[2]];
-    (0..3)
-        .filter(|&i| n[i].abs() > 1e-9)
-        .map(|i| bounds[i] / n[i].abs())
-        .fold(f64::INFINITY, f64::min)
+    (0..3).filter(|&i| n[i].abs() > 1e-9).map(|i| bounds[i] / n[i].abs()).fold(f64::INFINITY, f64::min)
 }
 
 /// The displayed mesh after `contacts`: hemisphere blended toward the box by `alpha`.
@@ -89,11 +86,8 @@ pub fn morphed_mesh(
     let c = cfg.prior_center_m;
     let r = cfg.prior_radius_m;
     let nv = base.vertex_count();
-    let (mut verts, mut normals, mut var) = (
-        Vec::with_capacity(nv * 3),
-        Vec::with_capacity(nv * 3),
-        Vec::with_capacity(nv),
-    );
+    let (mut verts, mut normals, mut var) =
+        (Vec::with_capacity(nv * 3), Vec::with_capacity(nv * 3), Vec::with_capacity(nv));
     let length_scale_m = 0.03;
     for i in 0..nv {
         let n = [
@@ -140,28 +134,11 @@ fn trial_msg(
         phase_duration_s: duration_s,
         // The target marker 22 cm from the object's centre, same orientation.
         target_pose: Some(v1::Pose {
-            position_m: Some(v1::Vector3 {
-                x: c[0],
-                y: c[1] + 0.22,
-                z: c[2],
-            }),
-            orientation: Some(v1::Quaternion {
-                x: 0.0,
-                y: 0.0,
-                z: 0.0,
-                w: 1.0,
-            }),
+            position_m: Some(v1::Vector3 { x: c[0], y: c[1] + 0.22, z: c[2] }),
+            orientation: Some(v1::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
         }),
-        target_footprint_m: Some(v1::Vector3 {
-            x: 2.0 * cfg.object_half_m[0],
-            y: 2.0 * cfg.object_half_m[1],
-            z: 0.0,
-        }),
-        prior_center_m: Some(v1::Vector3 {
-            x: c[0],
-            y: c[1],
-            z: c[2],
-        }),
+        target_footprint_m: Some(v1::Vector3 { x: 2.0 * cfg.object_half_m[0], y: 2.0 * cfg.object_half_m[1], z: 0.0 }),
+        prior_center_m: Some(v1::Vector3 { x: c[0], y: c[1], z: c[2] }),
         prior_radius_m: cfg.prior_radius_m,
         ..Default::default()
     }
@@ -174,34 +151,23 @@ impl Service for SyntheticScene {
 
     async fn run(self, bus: Bus, shutdown: Shutdown) -> Result<(), ServiceError> {
         let cfg = self.config;
-        let model =
-            RobotModel::from_file(&crate::robot::resolve(&cfg.urdf), &cfg.arm_joints, &[]).ok();
-        let tool = model
-            .as_ref()
-            .and_then(|m| m.link("tool0").or_else(|| m.link("flange")));
+        let model = RobotModel::from_file(&crate::robot::resolve(&cfg.urdf), &cfg.arm_joints, &[]).ok();
+        let tool = model.as_ref().and_then(|m| m.link("tool0").or_else(|| m.link("flange")));
         let arm_pub = bus.publisher(&keys::ARM_STATE, SERVICE).await?;
         let hand_pub = bus.publisher(&keys::HAND_STATE, SERVICE).await?;
         let mesh_pub = bus.publisher(&keys::SHAPE_MESH, SERVICE).await?;
         let trial_pub = bus.publisher(&keys::TRIAL_STATE, SERVICE).await?;
         let forces_pub = bus.publisher(&keys::FINGER_FORCES, SERVICE).await?;
         let _presence = bus.declare_presence(SERVICE).await?;
-        let base = meshgen::hemisphere(
-            cfg.mesh_triangles,
-            cfg.prior_center_m.map(|x| x as f32),
-            cfg.prior_radius_m as f32,
-        );
+        let base =
+            meshgen::hemisphere(cfg.mesh_triangles, cfg.prior_center_m.map(|x| x as f32), cfg.prior_radius_m as f32);
         let mut rng = StdRng::seed_from_u64(cfg.seed);
         // Device rates: UR5 CB3 RTDE 125 Hz, Allegro 333 Hz, tactile 100 Hz, trial 10 Hz.
         let mut arm_tick = tokio::time::interval(Duration::from_millis(8));
         let mut hand_tick = tokio::time::interval(Duration::from_micros(3_003));
         let mut forces_tick = tokio::time::interval(Duration::from_millis(10));
         let mut trial_tick = tokio::time::interval(Duration::from_millis(100));
-        for t in [
-            &mut arm_tick,
-            &mut hand_tick,
-            &mut forces_tick,
-            &mut trial_tick,
-        ] {
+        for t in [&mut arm_tick, &mut hand_tick, &mut forces_tick, &mut trial_tick] {
             t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         }
         let start = Instant::now();
@@ -315,33 +281,18 @@ mod tests {
     #[test]
     fn morph_goes_from_hemisphere_to_box_and_variance_drops_near_contacts() {
         let cfg = SynthConfig::default();
-        let base = meshgen::hemisphere(
-            2_000,
-            cfg.prior_center_m.map(|x| x as f32),
-            cfg.prior_radius_m as f32,
-        );
+        let base = meshgen::hemisphere(2_000, cfg.prior_center_m.map(|x| x as f32), cfg.prior_radius_m as f32);
         let (v0, _, var0) = morphed_mesh(&base, &cfg, &[], 0.0);
-        assert!(
-            var0.iter().all(|v| *v == 1.0),
-            "no contact: maximal variance"
-        );
+        assert!(var0.iter().all(|v| *v == 1.0), "no contact: maximal variance");
         let c = cfg.prior_center_m;
         let radius = |v: &[f32]| {
-            ((f64::from(v[0]) - c[0]).powi(2)
-                + (f64::from(v[1]) - c[1]).powi(2)
-                + (f64::from(v[2]) - c[2]).powi(2))
-            .sqrt()
+            ((f64::from(v[0]) - c[0]).powi(2) + (f64::from(v[1]) - c[1]).powi(2) + (f64::from(v[2]) - c[2]).powi(2))
+                .sqrt()
         };
-        assert!(
-            v0.chunks(3)
-                .all(|p| (radius(p) - cfg.prior_radius_m).abs() < 1e-4)
-        );
+        assert!(v0.chunks(3).all(|p| (radius(p) - cfg.prior_radius_m).abs() < 1e-4));
         let top = [c[0], c[1], c[2] + 2.0 * cfg.object_half_m[2]];
         let (v1, _, var1) = morphed_mesh(&base, &cfg, &[top], 1.0);
-        let max_z = v1
-            .chunks(3)
-            .map(|p| f64::from(p[2]))
-            .fold(f64::MIN, f64::max);
+        let max_z = v1.chunks(3).map(|p| f64::from(p[2])).fold(f64::MIN, f64::max);
         assert!((max_z - top[2]).abs() < 1e-3, "the box's top: {max_z}");
         let lo = var1.iter().copied().fold(f32::MAX, f32::min);
         let hi = var1.iter().copied().fold(f32::MIN, f32::max);

@@ -39,41 +39,25 @@ pub fn ensure_self_signed(dir: &Path, names: &[String]) -> Result<CertFiles, Bri
     let cert = dir.join("cert.pem");
     let key = dir.join("key.pem");
     if cert.exists() && key.exists() {
-        return Ok(CertFiles {
-            cert,
-            key,
-            generated: false,
-        });
+        return Ok(CertFiles { cert, key, generated: false });
     }
     let generated = rcgen::generate_simple_self_signed(names.to_vec())
         .map_err(|e| BridgeError::Tls(format!("generating a certificate: {e}")))?;
-    std::fs::create_dir_all(dir)
-        .map_err(|e| BridgeError::Tls(format!("creating {}: {e}", dir.display())))?;
+    std::fs::create_dir_all(dir).map_err(|e| BridgeError::Tls(format!("creating {}: {e}", dir.display())))?;
     let write = |path: &Path, text: String| {
-        std::fs::write(path, text)
-            .map_err(|e| BridgeError::Tls(format!("writing {}: {e}", path.display())))
+        std::fs::write(path, text).map_err(|e| BridgeError::Tls(format!("writing {}: {e}", path.display())))
     };
     write(&key, generated.signing_key.serialize_pem())?;
     write(&cert, generated.cert.pem())?;
-    Ok(CertFiles {
-        cert,
-        key,
-        generated: true,
-    })
+    Ok(CertFiles { cert, key, generated: true })
 }
 
 /// The certificate files this configuration uses (generating them if needed).
 pub fn cert_files(cfg: &HttpsConfig) -> Result<CertFiles, BridgeError> {
     match (&cfg.cert, &cfg.key) {
-        (Some(cert), Some(key)) => Ok(CertFiles {
-            cert: cert.clone(),
-            key: key.clone(),
-            generated: false,
-        }),
+        (Some(cert), Some(key)) => Ok(CertFiles { cert: cert.clone(), key: key.clone(), generated: false }),
         (None, None) => ensure_self_signed(&cfg.self_signed_dir, &subject_names(&cfg.hostnames)),
-        _ => Err(BridgeError::Config(
-            "https: give both cert and key, or neither (self-signed)".into(),
-        )),
+        _ => Err(BridgeError::Config("https: give both cert and key, or neither (self-signed)".into())),
     }
 }
 
@@ -84,10 +68,7 @@ pub fn server_config(files: &CertFiles) -> Result<Arc<rustls::ServerConfig>, Bri
         .collect::<Result<_, _>>()
         .map_err(|e| BridgeError::Tls(format!("parsing {}: {e}", files.cert.display())))?;
     if certs.is_empty() {
-        return Err(BridgeError::Tls(format!(
-            "{} holds no certificate",
-            files.cert.display()
-        )));
+        return Err(BridgeError::Tls(format!("{} holds no certificate", files.cert.display())));
     }
     let key = PrivateKeyDer::from_pem_file(&files.key)
         .map_err(|e| BridgeError::Tls(format!("reading {}: {e}", files.key.display())))?;
@@ -127,10 +108,7 @@ mod tests {
 
     #[test]
     fn half_a_pair_is_an_error() {
-        let cfg = HttpsConfig {
-            cert: Some("c.pem".into()),
-            ..HttpsConfig::default()
-        };
+        let cfg = HttpsConfig { cert: Some("c.pem".into()), ..HttpsConfig::default() };
         assert!(matches!(cert_files(&cfg), Err(BridgeError::Config(_))));
     }
 }

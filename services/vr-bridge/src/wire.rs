@@ -76,10 +76,8 @@ pub const INPUT_TRACKED: u32 = 2;
 pub const INPUT_KNOWN_BITS: u32 = INPUT_GRIP | INPUT_TRACKED;
 
 fn frame(kind: Kind, payload_len: usize) -> Result<BytesMut, FrameError> {
-    let len = u32::try_from(payload_len).map_err(|_| FrameError::TooLarge {
-        len: payload_len,
-        limit: u32::MAX as usize,
-    })?;
+    let len =
+        u32::try_from(payload_len).map_err(|_| FrameError::TooLarge { len: payload_len, limit: u32::MAX as usize })?;
     let mut b = BytesMut::with_capacity(HEADER_LEN + payload_len);
     b.put_u8(VERSION);
     b.put_u8(kind as u8);
@@ -108,20 +106,14 @@ fn str_len(s: &str, max: usize) -> usize {
 
 /// A JSON frame (hello, robot description): small, once per connection.
 pub fn encode_json(kind: Kind, value: &serde_json::Value) -> Result<Bytes, FrameError> {
-    let text =
-        serde_json::to_vec(value).map_err(|e| FrameError::Malformed(format!("json: {e}")))?;
+    let text = serde_json::to_vec(value).map_err(|e| FrameError::Malformed(format!("json: {e}")))?;
     let mut b = frame(kind, text.len())?;
     b.put_slice(&text);
     Ok(finish(b, HEADER_LEN + text.len()))
 }
 
 /// Joint positions of the arm or the hand: `i64` stamp, `u32` mode, `u32` n, `f32`[n].
-pub fn encode_joints(
-    kind: Kind,
-    stamp_ns: i64,
-    mode: i32,
-    positions_rad: &[f64],
-) -> Result<Bytes, FrameError> {
+pub fn encode_joints(kind: Kind, stamp_ns: i64, mode: i32, positions_rad: &[f64]) -> Result<Bytes, FrameError> {
     let n = positions_rad.len();
     let len = 16 + 4 * n;
     let mut b = frame(kind, len)?;
@@ -138,47 +130,26 @@ pub fn encode_joints(
 fn check_mesh(mesh: &v1::ShapeMesh, max_triangles: usize) -> Result<(), FrameError> {
     let bad = |why: String| Err(FrameError::BadMesh(why));
     if !mesh.vertices_m.len().is_multiple_of(3) {
-        return bad(format!(
-            "{} vertex coordinates is not a multiple of 3",
-            mesh.vertices_m.len()
-        ));
+        return bad(format!("{} vertex coordinates is not a multiple of 3", mesh.vertices_m.len()));
     }
     if !mesh.indices.len().is_multiple_of(3) {
-        return bad(format!(
-            "{} indices is not a multiple of 3",
-            mesh.indices.len()
-        ));
+        return bad(format!("{} indices is not a multiple of 3", mesh.indices.len()));
     }
     let nv = mesh.vertices_m.len() / 3;
     let tris = mesh.indices.len() / 3;
     if tris > max_triangles {
-        return Err(FrameError::TooLarge {
-            len: tris,
-            limit: max_triangles,
-        });
+        return Err(FrameError::TooLarge { len: tris, limit: max_triangles });
     }
     if !mesh.normals.is_empty() && mesh.normals.len() != mesh.vertices_m.len() {
-        return bad(format!(
-            "{} normal components for {nv} vertices",
-            mesh.normals.len()
-        ));
+        return bad(format!("{} normal components for {nv} vertices", mesh.normals.len()));
     }
     if !mesh.variance.is_empty() && mesh.variance.len() != nv {
-        return bad(format!(
-            "{} variances for {nv} vertices",
-            mesh.variance.len()
-        ));
+        return bad(format!("{} variances for {nv} vertices", mesh.variance.len()));
     }
     if let Some(i) = mesh.indices.iter().find(|&&i| i as usize >= nv) {
         return bad(format!("index {i} out of range for {nv} vertices"));
     }
-    if mesh
-        .vertices_m
-        .iter()
-        .chain(&mesh.normals)
-        .chain(&mesh.variance)
-        .any(|v| !v.is_finite())
-    {
+    if mesh.vertices_m.iter().chain(&mesh.normals).chain(&mesh.variance).any(|v| !v.is_finite()) {
         return bad("non-finite vertex, normal or variance".into());
     }
     Ok(())
@@ -199,17 +170,9 @@ pub fn encode_mesh(mesh: &v1::ShapeMesh, max_triangles: usize) -> Result<Bytes, 
     if !mesh.variance.is_empty() {
         flags |= MESH_FLAG_VARIANCE;
     }
-    let (vmin, vmax) = mesh
-        .variance
-        .iter()
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| {
-            (lo.min(*v), hi.max(*v))
-        });
-    let (vmin, vmax) = if mesh.variance.is_empty() {
-        (0.0, 0.0)
-    } else {
-        (vmin, vmax)
-    };
+    let (vmin, vmax) =
+        mesh.variance.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+    let (vmin, vmax) = if mesh.variance.is_empty() { (0.0, 0.0) } else { (vmin, vmax) };
     let arrays = 4 * (mesh.vertices_m.len() + mesh.normals.len() + mesh.variance.len() + ni);
     let len = 64 + arrays;
     let mut b = frame(Kind::Mesh, len)?;
@@ -221,19 +184,14 @@ pub fn encode_mesh(mesh: &v1::ShapeMesh, max_triangles: usize) -> Result<Bytes, 
     b.put_u32_le(nv as u32);
     b.put_u32_le(ni as u32);
     b.put_u32_le(mesh.contact_count);
-    let c = mesh.prior_center_m.clone().unwrap_or_default();
+    let c = mesh.prior_center_m.unwrap_or_default();
     b.put_f32_le(c.x as f32);
     b.put_f32_le(c.y as f32);
     b.put_f32_le(c.z as f32);
     b.put_f32_le(mesh.prior_radius_m as f32);
     b.put_f32_le(vmin);
     b.put_f32_le(vmax);
-    for v in mesh
-        .vertices_m
-        .iter()
-        .chain(&mesh.normals)
-        .chain(&mesh.variance)
-    {
+    for v in mesh.vertices_m.iter().chain(&mesh.normals).chain(&mesh.variance) {
         b.put_f32_le(*v);
     }
     for i in &mesh.indices {
@@ -265,14 +223,9 @@ pub fn encode_trial(t: &v1::TrialState) -> Result<Bytes, FrameError> {
     b.put_u32_le(t.total);
     b.put_f32_le(t.phase_remaining_s as f32);
     b.put_f32_le(t.phase_duration_s as f32);
-    let pose = t.target_pose.clone().unwrap_or_default();
+    let pose = t.target_pose.unwrap_or_default();
     put_vec3(&mut b, pose.position_m.as_ref());
-    let q = pose.orientation.unwrap_or(v1::Quaternion {
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
-        w: 1.0,
-    });
+    let q = pose.orientation.unwrap_or(v1::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 });
     for c in [q.x, q.y, q.z, q.w] {
         b.put_f32_le(c as f32);
     }
@@ -333,10 +286,7 @@ pub fn encode_status(s: &Status) -> Result<Bytes, FrameError> {
     let stale = &s.stale[..s.stale.len().min(STATUS_MAX_STALE)];
     let len = 40
         + 2
-        + stale
-            .iter()
-            .map(|k| str_len(k, STATUS_STR_MAX))
-            .sum::<usize>()
+        + stale.iter().map(|k| str_len(k, STATUS_STR_MAX)).sum::<usize>()
         + str_len(&s.last_event, STATUS_STR_MAX);
     let mut b = frame(Kind::Status, len)?;
     let (p50, p99) = s.rtt_ms.unwrap_or((f32::NAN, f32::NAN));
@@ -377,12 +327,7 @@ pub fn encode_forces(f: &v1::FingerForces) -> Result<Bytes, FrameError> {
         let v = f.normal_force_n.get(i).copied().unwrap_or(0.0);
         b.put_f32_le(if v.is_finite() { v as f32 } else { 0.0 });
     }
-    let bits = f
-        .in_contact
-        .iter()
-        .take(4)
-        .enumerate()
-        .fold(0u32, |acc, (i, c)| if *c { acc | (1 << i) } else { acc });
+    let bits = f.in_contact.iter().take(4).enumerate().fold(0u32, |acc, (i, c)| if *c { acc | (1 << i) } else { acc });
     b.put_u32_le(bits);
     b.put_u32_le(u32::from(f.stale));
     Ok(finish(b, HEADER_LEN + len))
@@ -441,10 +386,7 @@ impl<'a> Reader<'a> {
             .pos
             .checked_add(n)
             .filter(|e| *e <= self.buf.len())
-            .ok_or(FrameError::Truncated {
-                need: n,
-                at: self.pos,
-            })?;
+            .ok_or(FrameError::Truncated { need: n, at: self.pos })?;
         let s = &self.buf[self.pos..end];
         self.pos = end;
         Ok(s)
@@ -470,39 +412,23 @@ impl<'a> Reader<'a> {
         Ok(f32::from_le_bytes(self.arr()?))
     }
     fn f32s(&mut self, n: usize) -> Result<Vec<f32>, FrameError> {
-        let raw = self.take(
-            n.checked_mul(4)
-                .ok_or(FrameError::Malformed("array length overflows".into()))?,
-        )?;
-        Ok(raw
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect())
+        let raw = self.take(n.checked_mul(4).ok_or(FrameError::Malformed("array length overflows".into()))?)?;
+        Ok(raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
     }
     fn u32s(&mut self, n: usize) -> Result<Vec<u32>, FrameError> {
-        let raw = self.take(
-            n.checked_mul(4)
-                .ok_or(FrameError::Malformed("array length overflows".into()))?,
-        )?;
-        Ok(raw
-            .chunks_exact(4)
-            .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect())
+        let raw = self.take(n.checked_mul(4).ok_or(FrameError::Malformed("array length overflows".into()))?)?;
+        Ok(raw.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
     }
     fn string(&mut self) -> Result<String, FrameError> {
         let n = self.u16()? as usize;
         let raw = self.take(n)?;
-        String::from_utf8(raw.to_vec())
-            .map_err(|_| FrameError::Malformed("string is not UTF-8".into()))
+        String::from_utf8(raw.to_vec()).map_err(|_| FrameError::Malformed("string is not UTF-8".into()))
     }
     fn done(&self) -> Result<(), FrameError> {
         if self.pos == self.buf.len() {
             Ok(())
         } else {
-            Err(FrameError::Malformed(format!(
-                "{} trailing bytes",
-                self.buf.len() - self.pos
-            )))
+            Err(FrameError::Malformed(format!("{} trailing bytes", self.buf.len() - self.pos)))
         }
     }
 }
@@ -510,16 +436,10 @@ impl<'a> Reader<'a> {
 /// Checks the header against the message's real length; returns the kind and the payload.
 pub fn split_frame(msg: &[u8], max_len: usize) -> Result<(Kind, &[u8]), FrameError> {
     if msg.len() > max_len {
-        return Err(FrameError::TooLarge {
-            len: msg.len(),
-            limit: max_len,
-        });
+        return Err(FrameError::TooLarge { len: msg.len(), limit: max_len });
     }
     if msg.len() < HEADER_LEN {
-        return Err(FrameError::Truncated {
-            need: HEADER_LEN,
-            at: 0,
-        });
+        return Err(FrameError::Truncated { need: HEADER_LEN, at: 0 });
     }
     let mut r = Reader::new(msg);
     let [version, kind] = r.arr()?;
@@ -575,27 +495,21 @@ pub fn decode_client_frame(msg: &[u8], max_len: usize) -> Result<ClientFrame, Fr
             let seq = r.u32()?;
             let buttons = r.u32()?;
             if buttons & !INPUT_KNOWN_BITS != 0 {
-                return Err(FrameError::Invalid(format!(
-                    "unknown button bits {buttons:#x}"
-                )));
+                return Err(FrameError::Invalid(format!("unknown button bits {buttons:#x}")));
             }
             let trigger = r.f32()?;
             let p = [r.f32()?, r.f32()?, r.f32()?];
             let q = [r.f32()?, r.f32()?, r.f32()?, r.f32()?];
             r.done()?;
             if !trigger.is_finite() || !(0.0..=1.0).contains(&trigger) {
-                return Err(FrameError::Invalid(format!(
-                    "trigger {trigger} outside [0, 1]"
-                )));
+                return Err(FrameError::Invalid(format!("trigger {trigger} outside [0, 1]")));
             }
             if p.iter().chain(&q).any(|v| !v.is_finite()) {
                 return Err(FrameError::Invalid("non-finite pose".into()));
             }
             let norm = q.iter().map(|c| c * c).sum::<f32>().sqrt();
             if !(0.9..=1.1).contains(&norm) {
-                return Err(FrameError::Invalid(format!(
-                    "quaternion norm {norm} is not 1"
-                )));
+                return Err(FrameError::Invalid(format!("quaternion norm {norm} is not 1")));
             }
             let orientation = [q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm];
             Ok(ClientFrame::Controller(ControllerInput {
@@ -609,16 +523,11 @@ pub fn decode_client_frame(msg: &[u8], max_len: usize) -> Result<ClientFrame, Fr
         }
         Kind::Ping => {
             if payload.len() != PING_LEN {
-                return Err(FrameError::Malformed(format!(
-                    "ping of {} bytes",
-                    payload.len()
-                )));
+                return Err(FrameError::Malformed(format!("ping of {} bytes", payload.len())));
             }
             Ok(ClientFrame::Ping(r.u64()?))
         }
-        other => Err(FrameError::Invalid(format!(
-            "{other:?} frames are sent by the bridge, not by pages"
-        ))),
+        other => Err(FrameError::Invalid(format!("{other:?} frames are sent by the bridge, not by pages"))),
     }
 }
 
@@ -631,7 +540,7 @@ pub fn encode_controller_input(c: &ControllerInput) -> Bytes {
     b.put_u16_le(0);
     b.put_u32_le(CONTROLLER_INPUT_LEN as u32);
     b.put_u32_le(c.seq);
-    b.put_u32_le(u32::from(c.grip) * INPUT_GRIP | u32::from(c.tracked) * INPUT_TRACKED);
+    b.put_u32_le((u32::from(c.grip) * INPUT_GRIP) | (u32::from(c.tracked) * INPUT_TRACKED));
     b.put_f32_le(c.trigger);
     for v in c.position_m.iter().chain(&c.orientation) {
         b.put_f32_le(*v);
@@ -703,24 +612,10 @@ pub enum ServerFrame {
     Mesh(MeshFrame),
     Trial(TrialFrame),
     Status(Status),
-    Forces {
-        normal_force_n: [f32; 4],
-        contact_bits: u32,
-        stale: bool,
-    },
-    ArmEvent {
-        kind: u32,
-        stamp_ns: i64,
-        detail: String,
-    },
-    Pong {
-        token: u64,
-        server_ns: i64,
-    },
-    Control {
-        flags: u32,
-        rejected_inputs: u64,
-    },
+    Forces { normal_force_n: [f32; 4], contact_bits: u32, stale: bool },
+    ArmEvent { kind: u32, stamp_ns: i64, detail: String },
+    Pong { token: u64, server_ns: i64 },
+    Control { flags: u32, rejected_inputs: u64 },
 }
 
 fn vec3(r: &mut Reader<'_>) -> Result<[f32; 3], FrameError> {
@@ -730,9 +625,7 @@ fn vec3(r: &mut Reader<'_>) -> Result<[f32; 3], FrameError> {
 pub fn decode_server_frame(msg: &[u8]) -> Result<ServerFrame, FrameError> {
     let (kind, payload) = split_frame(msg, usize::MAX)?;
     let mut r = Reader::new(payload);
-    let json = |p: &[u8]| {
-        serde_json::from_slice(p).map_err(|e| FrameError::Malformed(format!("json: {e}")))
-    };
+    let json = |p: &[u8]| serde_json::from_slice(p).map_err(|e| FrameError::Malformed(format!("json: {e}")));
     let out = match kind {
         Kind::Hello => return Ok(ServerFrame::Hello(json(payload)?)),
         Kind::Robot => return Ok(ServerFrame::Robot(json(payload)?)),
@@ -740,16 +633,8 @@ pub fn decode_server_frame(msg: &[u8]) -> Result<ServerFrame, FrameError> {
             let stamp_ns = r.i64()?;
             let mode = r.u32()?;
             let n = r.u32()? as usize;
-            let f = JointsFrame {
-                stamp_ns,
-                mode,
-                positions_rad: r.f32s(n)?,
-            };
-            if kind == Kind::Arm {
-                ServerFrame::Arm(f)
-            } else {
-                ServerFrame::Hand(f)
-            }
+            let f = JointsFrame { stamp_ns, mode, positions_rad: r.f32s(n)? };
+            if kind == Kind::Arm { ServerFrame::Arm(f) } else { ServerFrame::Hand(f) }
         }
         Kind::Mesh => {
             let revision = r.u64()?;
@@ -763,16 +648,8 @@ pub fn decode_server_frame(msg: &[u8]) -> Result<ServerFrame, FrameError> {
             let prior_radius_m = r.f32()?;
             let variance_range = (r.f32()?, r.f32()?);
             let vertices_m = r.f32s(nv * 3)?;
-            let normals = if flags & MESH_FLAG_NORMALS != 0 {
-                r.f32s(nv * 3)?
-            } else {
-                Vec::new()
-            };
-            let variance = if flags & MESH_FLAG_VARIANCE != 0 {
-                r.f32s(nv)?
-            } else {
-                Vec::new()
-            };
+            let normals = if flags & MESH_FLAG_NORMALS != 0 { r.f32s(nv * 3)? } else { Vec::new() };
+            let variance = if flags & MESH_FLAG_VARIANCE != 0 { r.f32s(nv)? } else { Vec::new() };
             let indices = r.u32s(ni)?;
             ServerFrame::Mesh(MeshFrame {
                 revision,
@@ -838,20 +715,10 @@ pub fn decode_server_frame(msg: &[u8]) -> Result<ServerFrame, FrameError> {
         Kind::ArmEvent => {
             let kind = r.u32()?;
             let _ = r.u32()?;
-            ServerFrame::ArmEvent {
-                kind,
-                stamp_ns: r.i64()?,
-                detail: r.string()?,
-            }
+            ServerFrame::ArmEvent { kind, stamp_ns: r.i64()?, detail: r.string()? }
         }
-        Kind::Pong => ServerFrame::Pong {
-            token: r.u64()?,
-            server_ns: r.i64()?,
-        },
-        Kind::Control => ServerFrame::Control {
-            flags: r.u32()?,
-            rejected_inputs: r.u64()?,
-        },
+        Kind::Pong => ServerFrame::Pong { token: r.u64()?, server_ns: r.i64()? },
+        Kind::Control => ServerFrame::Control { flags: r.u32()?, rejected_inputs: r.u64()? },
         Kind::ControllerInput | Kind::Ping => {
             return Err(FrameError::Invalid(format!("{kind:?} is a page frame")));
         }
@@ -867,12 +734,7 @@ mod tests {
     fn mesh(tris: usize) -> v1::ShapeMesh {
         let m = crate::meshgen::hemisphere(tris, [0.5, 0.0, 0.0], 0.1);
         v1::ShapeMesh {
-            header: Some(v1::Header {
-                seq: 3,
-                stamp_ns: 1234,
-                source_id: "follower/gp".into(),
-                valid_ns: 0,
-            }),
+            header: Some(v1::Header { seq: 3, stamp_ns: 1234, source_id: "follower/gp".into(), valid_ns: 0 }),
             variance: (0..m.vertices.len() / 3).map(|i| i as f32 / 7.0).collect(),
             vertices_m: m.vertices,
             normals: m.normals,
@@ -880,11 +742,7 @@ mod tests {
             is_prior: true,
             contact_count: 2,
             revision: 9,
-            prior_center_m: Some(v1::Vector3 {
-                x: 0.5,
-                y: 0.0,
-                z: 0.0,
-            }),
+            prior_center_m: Some(v1::Vector3 { x: 0.5, y: 0.0, z: 0.0 }),
             prior_radius_m: 0.1,
             stage_ms: vec![],
         }
@@ -894,18 +752,13 @@ mod tests {
     fn mesh_round_trips_bit_for_bit() {
         let m = mesh(1000);
         let bytes = encode_mesh(&m, 100_000).expect("valid");
-        let ServerFrame::Mesh(d) = decode_server_frame(&bytes).expect("decodes") else {
-            panic!("not a mesh")
-        };
+        let ServerFrame::Mesh(d) = decode_server_frame(&bytes).expect("decodes") else { panic!("not a mesh") };
         let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&d.vertices_m), bits(&m.vertices_m));
         assert_eq!(bits(&d.normals), bits(&m.normals));
         assert_eq!(bits(&d.variance), bits(&m.variance));
         assert_eq!(d.indices, m.indices);
-        assert_eq!(
-            (d.revision, d.seq, d.stamp_ns, d.is_prior, d.contact_count),
-            (9, 3, 1234, true, 2)
-        );
+        assert_eq!((d.revision, d.seq, d.stamp_ns, d.is_prior, d.contact_count), (9, 3, 1234, true, 2));
         assert_eq!(MESH_ARRAYS_OFFSET % 4, 0);
     }
 
@@ -913,26 +766,14 @@ mod tests {
     fn bad_meshes_are_refused() {
         let mut m = mesh(100);
         m.indices[5] = 1_000_000;
-        assert!(matches!(
-            encode_mesh(&m, 100_000),
-            Err(FrameError::BadMesh(_))
-        ));
+        assert!(matches!(encode_mesh(&m, 100_000), Err(FrameError::BadMesh(_))));
         let mut m = mesh(100);
         m.variance.pop();
-        assert!(matches!(
-            encode_mesh(&m, 100_000),
-            Err(FrameError::BadMesh(_))
-        ));
+        assert!(matches!(encode_mesh(&m, 100_000), Err(FrameError::BadMesh(_))));
         let mut m = mesh(100);
         m.vertices_m[0] = f32::NAN;
-        assert!(matches!(
-            encode_mesh(&m, 100_000),
-            Err(FrameError::BadMesh(_))
-        ));
-        assert!(matches!(
-            encode_mesh(&mesh(1000), 10),
-            Err(FrameError::TooLarge { .. })
-        ));
+        assert!(matches!(encode_mesh(&m, 100_000), Err(FrameError::BadMesh(_))));
+        assert!(matches!(encode_mesh(&mesh(1000), 10), Err(FrameError::TooLarge { .. })));
     }
 
     #[test]
@@ -947,34 +788,17 @@ mod tests {
             last_event: "protective stop".into(),
             ..Status::default()
         };
-        assert_eq!(
-            decode_server_frame(&encode_status(&s).expect("ok")).expect("decodes"),
-            ServerFrame::Status(s)
-        );
+        assert_eq!(decode_server_frame(&encode_status(&s).expect("ok")).expect("decodes"), ServerFrame::Status(s));
         let j = encode_joints(Kind::Arm, 5, 3, &[0.5, -1.0]).expect("ok");
         assert_eq!(
             decode_server_frame(&j).expect("decodes"),
-            ServerFrame::Arm(JointsFrame {
-                stamp_ns: 5,
-                mode: 3,
-                positions_rad: vec![0.5, -1.0]
-            })
+            ServerFrame::Arm(JointsFrame { stamp_ns: 5, mode: 3, positions_rad: vec![0.5, -1.0] })
         );
-        let t = v1::TrialState {
-            phase: 3,
-            phase_remaining_s: 12.5,
-            trial_id: "d1-s1-r1".into(),
-            ..Default::default()
-        };
-        let ServerFrame::Trial(d) =
-            decode_server_frame(&encode_trial(&t).expect("ok")).expect("decodes")
-        else {
+        let t = v1::TrialState { phase: 3, phase_remaining_s: 12.5, trial_id: "d1-s1-r1".into(), ..Default::default() };
+        let ServerFrame::Trial(d) = decode_server_frame(&encode_trial(&t).expect("ok")).expect("decodes") else {
             panic!()
         };
-        assert_eq!(
-            (d.phase, d.remaining_s, d.trial_id.as_str(), d.flags),
-            (3, 12.5, "d1-s1-r1", 0)
-        );
+        assert_eq!((d.phase, d.remaining_s, d.trial_id.as_str(), d.flags), (3, 12.5, "d1-s1-r1", 0));
     }
 
     #[test]
@@ -991,10 +815,7 @@ mod tests {
             decode_client_frame(&encode_controller_input(&good), 1024).expect("valid"),
             ClientFrame::Controller(good)
         );
-        assert_eq!(
-            decode_client_frame(&encode_ping(77), 1024).expect("valid"),
-            ClientFrame::Ping(77)
-        );
+        assert_eq!(decode_client_frame(&encode_ping(77), 1024).expect("valid"), ClientFrame::Ping(77));
         let mut bad = good;
         bad.trigger = 1.5;
         assert!(decode_client_frame(&encode_controller_input(&bad), 1024).is_err());
@@ -1005,30 +826,15 @@ mod tests {
         bad.position_m[1] = f32::INFINITY;
         assert!(decode_client_frame(&encode_controller_input(&bad), 1024).is_err());
         let raw = encode_controller_input(&good);
-        assert!(
-            decode_client_frame(&raw[..raw.len() - 1], 1024).is_err(),
-            "truncated"
-        );
+        assert!(decode_client_frame(&raw[..raw.len() - 1], 1024).is_err(), "truncated");
         let mut wrong_len = raw.to_vec();
         wrong_len.push(0);
-        assert!(
-            decode_client_frame(&wrong_len, 1024).is_err(),
-            "length mismatch"
-        );
+        assert!(decode_client_frame(&wrong_len, 1024).is_err(), "length mismatch");
         let mut wrong_version = raw.to_vec();
         wrong_version[0] = 9;
-        assert!(matches!(
-            decode_client_frame(&wrong_version, 1024),
-            Err(FrameError::Version(9))
-        ));
-        assert!(
-            decode_client_frame(&encode_pong(1, 2), 1024).is_err(),
-            "server kinds refused"
-        );
-        assert!(matches!(
-            decode_client_frame(&[0u8; 2048], 1024),
-            Err(FrameError::TooLarge { .. })
-        ));
+        assert!(matches!(decode_client_frame(&wrong_version, 1024), Err(FrameError::Version(9))));
+        assert!(decode_client_frame(&encode_pong(1, 2), 1024).is_err(), "server kinds refused");
+        assert!(matches!(decode_client_frame(&[0u8; 2048], 1024), Err(FrameError::TooLarge { .. })));
         assert!(decode_client_frame(&[], 1024).is_err());
     }
 }

@@ -42,9 +42,7 @@ impl SceneClient {
     /// The next binary message, raw.
     pub async fn next_raw(&mut self, timeout: Duration) -> Result<Bytes, ClientError> {
         loop {
-            let msg = tokio::time::timeout(timeout, self.ws.next())
-                .await
-                .map_err(|_| ClientError::Timeout(timeout))?;
+            let msg = tokio::time::timeout(timeout, self.ws.next()).await.map_err(|_| ClientError::Timeout(timeout))?;
             match msg {
                 Some(Ok(Message::Binary(b))) => return Ok(b),
                 Some(Ok(Message::Close(_))) | None => return Err(ClientError::Closed),
@@ -54,10 +52,7 @@ impl SceneClient {
         }
     }
 
-    pub async fn next_frame(
-        &mut self,
-        timeout: Duration,
-    ) -> Result<(ServerFrame, usize), ClientError> {
+    pub async fn next_frame(&mut self, timeout: Duration) -> Result<(ServerFrame, usize), ClientError> {
         let raw = self.next_raw(timeout).await?;
         Ok((wire::decode_server_frame(&raw)?, raw.len()))
     }

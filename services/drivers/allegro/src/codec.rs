@@ -47,25 +47,14 @@ pub struct CanFrame {
 impl CanFrame {
     /// A data frame. Fails for an identifier above 11 bits or more than 8 bytes.
     pub fn data(id: u32, payload: &[u8]) -> Result<Self, CodecError> {
-        let id = u16::try_from(id)
-            .ok()
-            .filter(|i| *i <= 0x7FF)
-            .ok_or(CodecError::Identifier(id))?;
+        let id = u16::try_from(id).ok().filter(|i| *i <= 0x7FF).ok_or(CodecError::Identifier(id))?;
         if payload.len() > 8 {
-            return Err(CodecError::Length {
-                id: u32::from(id),
-                len: payload.len(),
-            });
+            return Err(CodecError::Length { id: u32::from(id), len: payload.len() });
         }
         let mut data = [0u8; 8];
         data[..payload.len()].copy_from_slice(payload);
         #[allow(clippy::cast_possible_truncation)]
-        Ok(Self {
-            id,
-            len: payload.len() as u8,
-            data,
-            remote: false,
-        })
+        Ok(Self { id, len: payload.len() as u8, data, remote: false })
     }
 
     /// A remote (request) frame.
@@ -124,9 +113,7 @@ pub fn rad_to_counts(rad: f64) -> i16 {
         return 0;
     }
     #[allow(clippy::cast_possible_truncation)]
-    let v = (rad / RAD_PER_COUNT)
-        .round()
-        .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16;
+    let v = (rad / RAD_PER_COUNT).round().clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16;
     v
 }
 
@@ -197,9 +184,7 @@ fn read_i16x4(p: &[u8]) -> [i16; 4] {
 }
 
 fn finger_of(base: u8, message: u8) -> Option<u8> {
-    message
-        .checked_sub(base)
-        .filter(|f| usize::from(*f) < FINGERS)
+    message.checked_sub(base).filter(|f| usize::from(*f) < FINGERS)
 }
 
 impl Message {
@@ -209,31 +194,21 @@ impl Message {
             return Err(CodecError::HandId(hand));
         }
         let check_finger = |f: u8| {
-            if usize::from(f) < FINGERS {
-                Ok(f)
-            } else {
-                Err(CodecError::Finger(f))
-            }
+            if usize::from(f) < FINGERS { Ok(f) } else { Err(CodecError::Finger(f)) }
         };
         match *self {
             Message::SystemOn => CanFrame::data(can_id(id::SYSTEM_ON, hand), &[]),
             Message::SystemOff => CanFrame::data(can_id(id::SYSTEM_OFF, hand), &[]),
-            Message::SetTorque { finger, pwm } => CanFrame::data(
-                can_id(id::SET_TORQUE + check_finger(finger)?, hand),
-                &i16x4(&pwm),
-            ),
-            Message::FingerPosition { finger, raw } => CanFrame::data(
-                can_id(id::FINGER_POSITION + check_finger(finger)?, hand),
-                &i16x4(&raw),
-            ),
+            Message::SetTorque { finger, pwm } => {
+                CanFrame::data(can_id(id::SET_TORQUE + check_finger(finger)?, hand), &i16x4(&pwm))
+            }
+            Message::FingerPosition { finger, raw } => {
+                CanFrame::data(can_id(id::FINGER_POSITION + check_finger(finger)?, hand), &i16x4(&raw))
+            }
             Message::FingerPositionRequest { finger } => {
                 CanFrame::remote(can_id(id::FINGER_POSITION + check_finger(finger)?, hand))
             }
-            Message::SetPeriod {
-                position_ms,
-                imu_ms,
-                temperature_ms,
-            } => {
+            Message::SetPeriod { position_ms, imu_ms, temperature_ms } => {
                 let mut p = [0u8; 6];
                 p[0..2].copy_from_slice(&position_ms.to_le_bytes());
                 p[2..4].copy_from_slice(&imu_ms.to_le_bytes());
@@ -250,16 +225,7 @@ impl Message {
                 };
                 CanFrame::data(
                     can_id(id::HAND_INFO, hand),
-                    &[
-                        hw[0],
-                        hw[1],
-                        fw[0],
-                        fw[1],
-                        kind,
-                        info.temperature_c,
-                        info.status,
-                        0,
-                    ],
+                    &[hw[0], hw[1], fw[0], fw[1], kind, info.temperature_c, info.status, 0],
                 )
             }
         }
@@ -271,14 +237,7 @@ impl Message {
         let (message, hand) = split_id(frame.id());
         let p = frame.payload();
         let need = |n: usize| {
-            if p.len() >= n {
-                Ok(())
-            } else {
-                Err(CodecError::Length {
-                    id: frame.id(),
-                    len: p.len(),
-                })
-            }
+            if p.len() >= n { Ok(()) } else { Err(CodecError::Length { id: frame.id(), len: p.len() }) }
         };
         let msg = match message {
             id::SYSTEM_ON => Message::SystemOn,
@@ -298,11 +257,7 @@ impl Message {
                     0 => HandType::Right,
                     1 => HandType::Left,
                     other => {
-                        return Err(CodecError::Value {
-                            id: frame.id(),
-                            what: "hand type",
-                            value: i64::from(other),
-                        });
+                        return Err(CodecError::Value { id: frame.id(), what: "hand type", value: i64::from(other) });
                     }
                 };
                 Message::HandInfo(HandInfo {
@@ -316,19 +271,13 @@ impl Message {
             m => {
                 if let Some(finger) = finger_of(id::SET_TORQUE, m) {
                     need(8)?;
-                    Message::SetTorque {
-                        finger,
-                        pwm: read_i16x4(p),
-                    }
+                    Message::SetTorque { finger, pwm: read_i16x4(p) }
                 } else if let Some(finger) = finger_of(id::FINGER_POSITION, m) {
                     if frame.is_request() {
                         Message::FingerPositionRequest { finger }
                     } else {
                         need(8)?;
-                        Message::FingerPosition {
-                            finger,
-                            raw: read_i16x4(p),
-                        }
+                        Message::FingerPosition { finger, raw: read_i16x4(p) }
                     }
                 } else {
                     return Err(CodecError::UnknownMessage(frame.id()));
@@ -362,11 +311,7 @@ impl Default for PwmConfig {
             joint_limit_pwm[4 * f..4 * f + 4].copy_from_slice(&finger);
         }
         joint_limit_pwm[12..16].copy_from_slice(&thumb);
-        Self {
-            pwm_per_nm: 1200.0,
-            joint_limit_pwm,
-            global_limit_pwm: 1200.0,
-        }
+        Self { pwm_per_nm: 1200.0, joint_limit_pwm, global_limit_pwm: 1200.0 }
     }
 }
 
@@ -379,17 +324,9 @@ impl PwmConfig {
             && self.global_limit_pwm > 0.0
             && self.global_limit_pwm <= f64::from(i16::MAX))
         {
-            return Err(format!(
-                "global_limit_pwm {} out of (0, 32767]",
-                self.global_limit_pwm
-            ));
+            return Err(format!("global_limit_pwm {} out of (0, 32767]", self.global_limit_pwm));
         }
-        if let Some((j, l)) = self
-            .joint_limit_pwm
-            .iter()
-            .enumerate()
-            .find(|(_, l)| !(l.is_finite() && **l >= 0.0))
-        {
+        if let Some((j, l)) = self.joint_limit_pwm.iter().enumerate().find(|(_, l)| !(l.is_finite() && **l >= 0.0)) {
             return Err(format!("joint_limit_pwm[{j}] = {l} must be ≥ 0"));
         }
         Ok(())
@@ -402,12 +339,7 @@ impl PwmConfig {
         if !torque_nm.is_finite() {
             return 0;
         }
-        let limit = self
-            .joint_limit_pwm
-            .get(joint)
-            .copied()
-            .unwrap_or(0.0)
-            .min(self.global_limit_pwm);
+        let limit = self.joint_limit_pwm.get(joint).copied().unwrap_or(0.0).min(self.global_limit_pwm);
         #[allow(clippy::cast_possible_truncation)]
         let pwm = (torque_nm * self.pwm_per_nm).clamp(-limit, limit).round() as i16;
         pwm
@@ -444,83 +376,41 @@ mod tests {
         let all = [
             Message::SystemOn,
             Message::SystemOff,
-            Message::SetTorque {
-                finger: 2,
-                pwm: [-1200, 0, 675, -1],
-            },
-            Message::FingerPosition {
-                finger: 3,
-                raw: [i16::MIN, -5, 5, i16::MAX],
-            },
+            Message::SetTorque { finger: 2, pwm: [-1200, 0, 675, -1] },
+            Message::FingerPosition { finger: 3, raw: [i16::MIN, -5, 5, i16::MAX] },
             Message::FingerPositionRequest { finger: 1 },
-            Message::SetPeriod {
-                position_ms: 3,
-                imu_ms: 0,
-                temperature_ms: 0,
-            },
+            Message::SetPeriod { position_ms: 3, imu_ms: 0, temperature_ms: 0 },
             Message::HandInfoRequest,
             Message::HandInfo(info),
         ];
         for hand in 0..=MAX_HAND_ID {
             for m in all {
                 let frame = m.encode(hand).expect("encodes");
-                assert_eq!(
-                    Message::decode(&frame).expect("decodes"),
-                    (hand, m),
-                    "{frame:?}"
-                );
+                assert_eq!(Message::decode(&frame).expect("decodes"), (hand, m), "{frame:?}");
             }
         }
     }
 
     #[test]
     fn the_wire_layout_is_little_endian() {
-        let f = Message::SetTorque {
-            finger: 0,
-            pwm: [0x0102, -2, 0, 0],
-        }
-        .encode(0)
-        .expect("encodes");
+        let f = Message::SetTorque { finger: 0, pwm: [0x0102, -2, 0, 0] }.encode(0).expect("encodes");
         assert_eq!(f.id(), 0x180);
         assert_eq!(f.payload(), &[0x02, 0x01, 0xFE, 0xFF, 0, 0, 0, 0]);
-        let p = Message::SetPeriod {
-            position_ms: 3,
-            imu_ms: 0,
-            temperature_ms: 0,
-        }
-        .encode(0)
-        .expect("encodes");
+        let p = Message::SetPeriod { position_ms: 3, imu_ms: 0, temperature_ms: 0 }.encode(0).expect("encodes");
         assert_eq!((p.id(), p.payload()), (0x204, &[3u8, 0, 0, 0, 0, 0][..]));
     }
 
     #[test]
     fn malformed_frames_are_errors() {
         let short = CanFrame::data(can_id(id::SET_TORQUE, 0), &[1, 2, 3]).expect("frame");
-        assert!(matches!(
-            Message::decode(&short),
-            Err(CodecError::Length { .. })
-        ));
+        assert!(matches!(Message::decode(&short), Err(CodecError::Length { .. })));
         let unknown = CanFrame::data(can_id(0x10, 0), &[0; 8]).expect("frame");
-        assert!(matches!(
-            Message::decode(&unknown),
-            Err(CodecError::UnknownMessage(_))
-        ));
-        let bad_type =
-            CanFrame::data(can_id(id::HAND_INFO, 0), &[0, 4, 0, 1, 7, 30, 1]).expect("frame");
-        assert!(matches!(
-            Message::decode(&bad_type),
-            Err(CodecError::Value { .. })
-        ));
+        assert!(matches!(Message::decode(&unknown), Err(CodecError::UnknownMessage(_))));
+        let bad_type = CanFrame::data(can_id(id::HAND_INFO, 0), &[0, 4, 0, 1, 7, 30, 1]).expect("frame");
+        assert!(matches!(Message::decode(&bad_type), Err(CodecError::Value { .. })));
         assert!(CanFrame::data(0x800, &[]).is_err());
         assert!(CanFrame::data(0x100, &[0; 9]).is_err());
-        assert!(
-            Message::SetTorque {
-                finger: 4,
-                pwm: [0; 4]
-            }
-            .encode(0)
-            .is_err()
-        );
+        assert!(Message::SetTorque { finger: 4, pwm: [0; 4] }.encode(0).is_err());
         assert!(Message::SystemOn.encode(4).is_err());
     }
 
@@ -542,10 +432,7 @@ mod tests {
         assert_eq!(pwm.torque_to_pwm(3, -5.0), -285);
         assert_eq!(pwm.torque_to_pwm(15, f64::INFINITY), 0);
         assert_eq!(pwm.torque_to_pwm(99, 1.0), 0);
-        let loose = PwmConfig {
-            joint_limit_pwm: [5000.0; HAND_DOF],
-            ..PwmConfig::default()
-        };
+        let loose = PwmConfig { joint_limit_pwm: [5000.0; HAND_DOF], ..PwmConfig::default() };
         assert_eq!(loose.torque_to_pwm(0, 5.0), 1200);
         assert!((pwm.pwm_to_torque(600) - 0.5).abs() < 1e-12);
         assert!((pwm.pwm_to_torque(i16::MAX) - 1.0).abs() < 1e-12);

@@ -11,18 +11,8 @@ use crate::{
 /// Joint limits of the Allegro v4 right hand (rad), joint order 4·f + j.
 #[must_use]
 pub fn allegro_v4_limits() -> [[f64; 2]; HAND_DOF] {
-    let finger = [
-        [-0.47, 0.47],
-        [-0.196, 1.61],
-        [-0.174, 1.709],
-        [-0.227, 1.618],
-    ];
-    let thumb = [
-        [0.263, 1.396],
-        [-0.105, 1.163],
-        [-0.189, 1.644],
-        [-0.162, 1.719],
-    ];
+    let finger = [[-0.47, 0.47], [-0.196, 1.61], [-0.174, 1.709], [-0.227, 1.618]];
+    let thumb = [[0.263, 1.396], [-0.105, 1.163], [-0.189, 1.644], [-0.162, 1.719]];
     let mut out = [[0.0; 2]; HAND_DOF];
     for f in 0..3 {
         out[4 * f..4 * f + 4].copy_from_slice(&finger);
@@ -84,11 +74,7 @@ impl Default for DriverConfig {
 }
 
 fn positive(what: &str, v: f64) -> Result<(), String> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(format!("{what} = {v} must be positive"))
-    }
+    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(format!("{what} = {v} must be positive")) }
 }
 
 impl DriverConfig {
@@ -105,23 +91,16 @@ impl DriverConfig {
         positive("startup_timeout_ms", self.startup_timeout_ms)?;
         positive("velocity_filter_hz", self.velocity_filter_hz)?;
         if !(self.max_torque_nm.is_finite() && self.max_torque_nm >= 0.0) {
-            return Err(format!(
-                "max_torque_nm = {} must be ≥ 0",
-                self.max_torque_nm
-            ));
+            return Err(format!("max_torque_nm = {} must be ≥ 0", self.max_torque_nm));
         }
         for j in 0..HAND_DOF {
             let (kp, kd) = (self.kp_nm_rad[j], self.kd_nm_s_rad[j]);
             if !(kp.is_finite() && kp >= 0.0 && kd.is_finite() && kd >= 0.0) {
-                return Err(format!(
-                    "joint {j}: gains kp {kp} kd {kd} must be finite and ≥ 0"
-                ));
+                return Err(format!("joint {j}: gains kp {kp} kd {kd} must be finite and ≥ 0"));
             }
             let [lo, hi] = self.joint_limits_rad[j];
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                return Err(format!(
-                    "joint {j}: limits [{lo}, {hi}] are not an interval"
-                ));
+                return Err(format!("joint {j}: limits [{lo}, {hi}] are not an interval"));
             }
         }
         self.pwm.validate()

@@ -39,11 +39,7 @@ pub struct JointCommand {
 
 impl Default for JointCommand {
     fn default() -> Self {
-        Self {
-            targets_rad: [0.0; HAND_DOF],
-            torque_limit_nm: 0.0,
-            enabled: false,
-        }
+        Self { targets_rad: [0.0; HAND_DOF], torque_limit_nm: 0.0, enabled: false }
     }
 }
 
@@ -119,14 +115,10 @@ impl Default for HandReading {
 }
 
 fn now_ns() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
 }
 
-fn relock<'a, T>(
-    r: Result<MutexGuard<'a, T>, PoisonError<MutexGuard<'a, T>>>,
-) -> MutexGuard<'a, T> {
+fn relock<'a, T>(r: Result<MutexGuard<'a, T>, PoisonError<MutexGuard<'a, T>>>) -> MutexGuard<'a, T> {
     r.unwrap_or_else(PoisonError::into_inner)
 }
 
@@ -170,11 +162,7 @@ impl DriverHandle {
             .cycled
             .wait_timeout_while(guard, timeout, |r| r.counters.cycles <= after)
             .unwrap_or_else(PoisonError::into_inner);
-        if res.timed_out() && guard.counters.cycles <= after {
-            None
-        } else {
-            Some(*guard)
-        }
+        if res.timed_out() && guard.counters.cycles <= after { None } else { Some(*guard) }
     }
 }
 
@@ -199,9 +187,7 @@ impl AllegroDriver {
     pub fn start_with(config: DriverConfig, opener: BusOpener) -> Result<Self, DriverError> {
         config.validate().map_err(DriverError::Config)?;
         let shared = Arc::new(Shared::default());
-        let handle = DriverHandle {
-            shared: Arc::clone(&shared),
-        };
+        let handle = DriverHandle { shared: Arc::clone(&shared) };
         let thread = std::thread::Builder::new()
             .name("allegro-can".into())
             .spawn(move || {
@@ -209,10 +195,7 @@ impl AllegroDriver {
                 worker.run(opener);
             })
             .map_err(DriverError::Thread)?;
-        Ok(Self {
-            handle,
-            thread: Some(thread),
-        })
+        Ok(Self { handle, thread: Some(thread) })
     }
 
     #[must_use]
@@ -321,9 +304,7 @@ impl Worker {
                     self.reading.counters.connect_failures += 1;
                     warn!("allegro: cannot open the CAN transport: {e}");
                     self.set_status(DriverStatus::Disconnected);
-                    self.sleep_interruptible(Duration::from_secs_f64(
-                        self.cfg.reconnect_delay_ms / 1e3,
-                    ));
+                    self.sleep_interruptible(Duration::from_secs_f64(self.cfg.reconnect_delay_ms / 1e3));
                     continue;
                 }
             };
@@ -338,9 +319,7 @@ impl Worker {
                     warn!("allegro: {e}");
                     self.reading.transport = bus.stats();
                     self.set_status(DriverStatus::Disconnected);
-                    self.sleep_interruptible(Duration::from_secs_f64(
-                        self.cfg.reconnect_delay_ms / 1e3,
-                    ));
+                    self.sleep_interruptible(Duration::from_secs_f64(self.cfg.reconnect_delay_ms / 1e3));
                 }
             }
         }
@@ -349,21 +328,13 @@ impl Worker {
 
     fn send(&mut self, bus: &mut dyn CanBus, msg: Message) -> Result<(), CanError> {
         let frame = msg.encode(self.cfg.hand_id)?;
-        bus.send(&frame)
-            .inspect_err(|_| self.reading.counters.send_errors += 1)
+        bus.send(&frame).inspect_err(|_| self.reading.counters.send_errors += 1)
     }
 
     fn startup(&mut self, bus: &mut dyn CanBus) -> Result<(), CanError> {
         self.send(bus, Message::SystemOff)?;
         self.send(bus, Message::HandInfoRequest)?;
-        self.send(
-            bus,
-            Message::SetPeriod {
-                position_ms: self.cfg.position_period_ms,
-                imu_ms: 0,
-                temperature_ms: 0,
-            },
-        )?;
+        self.send(bus, Message::SetPeriod { position_ms: self.cfg.position_period_ms, imu_ms: 0, temperature_ms: 0 })?;
         self.send(bus, Message::SystemOn)?;
         self.reported = 0;
         self.have_previous = false;
@@ -375,26 +346,11 @@ impl Worker {
         let mut result = Ok(());
         for finger in 0..FINGERS {
             #[allow(clippy::cast_possible_truncation)]
-            let r = self.send(
-                bus,
-                Message::SetTorque {
-                    finger: finger as u8,
-                    pwm: [0; JOINTS_PER_FINGER],
-                },
-            );
+            let r = self.send(bus, Message::SetTorque { finger: finger as u8, pwm: [0; JOINTS_PER_FINGER] });
             result = result.and(r);
         }
         let result = result
-            .and_then(|()| {
-                self.send(
-                    bus,
-                    Message::SetPeriod {
-                        position_ms: 0,
-                        imu_ms: 0,
-                        temperature_ms: 0,
-                    },
-                )
-            })
+            .and_then(|()| self.send(bus, Message::SetPeriod { position_ms: 0, imu_ms: 0, temperature_ms: 0 }))
             .and_then(|()| self.send(bus, Message::SystemOff));
         if let Err(e) = result {
             warn!("allegro: shutdown sequence incomplete: {e}");
@@ -421,10 +377,7 @@ impl Worker {
                     Ok((hand, msg)) if hand == self.cfg.hand_id => match msg {
                         Message::FingerPosition { finger, raw } => {
                             let f = usize::from(finger);
-                            for (q, r) in self.raw_q[4 * f..4 * f + JOINTS_PER_FINGER]
-                                .iter_mut()
-                                .zip(raw)
-                            {
+                            for (q, r) in self.raw_q[4 * f..4 * f + JOINTS_PER_FINGER].iter_mut().zip(raw) {
                                 *q = counts_to_rad(r);
                             }
                             self.reported |= 1 << f;
@@ -454,17 +407,8 @@ impl Worker {
             }
             let now = Instant::now();
             let silent_for = now.duration_since(last_cycle.unwrap_or(last_start));
-            let allowed = if last_cycle.is_some() {
-                stream_timeout
-            } else {
-                startup_timeout
-            };
-            if silent_for > allowed
-                && matches!(
-                    self.reading.status,
-                    DriverStatus::Running | DriverStatus::Starting
-                )
-            {
+            let allowed = if last_cycle.is_some() { stream_timeout } else { startup_timeout };
+            if silent_for > allowed && matches!(self.reading.status, DriverStatus::Running | DriverStatus::Starting) {
                 self.reading.counters.stream_losses += 1;
                 self.reading.transport = bus.stats();
                 self.set_status(DriverStatus::StreamLost);
@@ -493,11 +437,7 @@ impl Worker {
     fn cycle(&mut self, bus: &mut dyn CanBus) -> Result<(), CanError> {
         let dt = self.cfg.period_s();
         for j in 0..HAND_DOF {
-            let qd = if self.have_previous {
-                (self.raw_q[j] - self.reading.q_rad[j]) / dt
-            } else {
-                0.0
-            };
+            let qd = if self.have_previous { (self.raw_q[j] - self.reading.q_rad[j]) / dt } else { 0.0 };
             self.reading.qd_rad_s[j] = if self.have_previous {
                 self.reading.qd_rad_s[j] + self.filter_alpha * (qd - self.reading.qd_rad_s[j])
             } else {
@@ -507,11 +447,8 @@ impl Worker {
         }
         self.have_previous = true;
         let cmd = *relock(self.shared.command.lock());
-        let limit = if cmd.torque_limit_nm.is_finite() {
-            cmd.torque_limit_nm.clamp(0.0, self.cfg.max_torque_nm)
-        } else {
-            0.0
-        };
+        let limit =
+            if cmd.torque_limit_nm.is_finite() { cmd.torque_limit_nm.clamp(0.0, self.cfg.max_torque_nm) } else { 0.0 };
         for j in 0..HAND_DOF {
             let [lo, hi] = self.cfg.joint_limits_rad[j];
             let q = self.reading.q_rad[j];
@@ -526,8 +463,7 @@ impl Worker {
                 q
             };
             let mut tau = if cmd.enabled {
-                self.cfg.kp_nm_rad[j] * (target - q)
-                    - self.cfg.kd_nm_s_rad[j] * self.reading.qd_rad_s[j]
+                self.cfg.kp_nm_rad[j] * (target - q) - self.cfg.kd_nm_s_rad[j] * self.reading.qd_rad_s[j]
             } else {
                 0.0
             };
@@ -545,13 +481,7 @@ impl Worker {
             let mut pwm = [0i16; JOINTS_PER_FINGER];
             pwm.copy_from_slice(&self.reading.pwm[4 * finger..4 * finger + 4]);
             #[allow(clippy::cast_possible_truncation)]
-            self.send(
-                bus,
-                Message::SetTorque {
-                    finger: finger as u8,
-                    pwm,
-                },
-            )?;
+            self.send(bus, Message::SetTorque { finger: finger as u8, pwm })?;
         }
         self.reading.counters.cycles += 1;
         self.reading.stamp_ns = now_ns();

@@ -10,11 +10,7 @@ pub enum CodecError {
     #[error("frame {0:#x}: not an Allegro message")]
     UnknownMessage(u32),
     #[error("frame {id:#x}: invalid {what} {value}")]
-    Value {
-        id: u32,
-        what: &'static str,
-        value: i64,
-    },
+    Value { id: u32, what: &'static str, value: i64 },
     #[error("hand id {0} out of 0..=3")]
     HandId(u8),
     #[error("finger {0} out of 0..=3")]
@@ -25,10 +21,7 @@ pub enum CodecError {
 #[derive(Debug, thiserror::Error)]
 pub enum CanError {
     #[error("{what}: {source}")]
-    Io {
-        what: String,
-        source: std::io::Error,
-    },
+    Io { what: String, source: std::io::Error },
     #[error("socketcand protocol: {0}")]
     Protocol(String),
     #[error("the transport closed")]
@@ -41,10 +34,7 @@ pub enum CanError {
 
 impl CanError {
     pub(crate) fn io(what: impl Into<String>, source: std::io::Error) -> Self {
-        CanError::Io {
-            what: what.into(),
-            source,
-        }
+        CanError::Io { what: what.into(), source }
     }
 }
 

@@ -23,13 +23,9 @@ pub mod error;
 pub mod socketcand;
 pub mod transport;
 
-pub use codec::{
-    CanFrame, FINGERS, HAND_DOF, HandInfo, HandType, JOINTS_PER_FINGER, Message, PwmConfig,
-};
+pub use codec::{CanFrame, FINGERS, HAND_DOF, HandInfo, HandType, JOINTS_PER_FINGER, Message, PwmConfig};
 pub use config::{DriverConfig, allegro_v4_limits};
-pub use driver::{
-    AllegroDriver, DriverCounters, DriverHandle, DriverStatus, HandReading, JointCommand,
-};
+pub use driver::{AllegroDriver, DriverCounters, DriverHandle, DriverStatus, HandReading, JointCommand};
 pub use error::{CanError, CodecError, DriverError};
 pub use transport::{CanBus, TransportConfig, TransportStats};
 

@@ -108,33 +108,20 @@ pub struct ElementError {
 }
 
 fn err(element: &str, reason: impl Into<String>) -> ElementError {
-    ElementError {
-        element: element.chars().take(80).collect(),
-        reason: reason.into(),
-    }
+    ElementError { element: element.chars().take(80).collect(), reason: reason.into() }
 }
 
 fn parse_id(element: &str, token: &str) -> Result<u32, ElementError> {
     match token.len() {
-        3 => u32::from_str_radix(token, 16)
-            .map_err(|e| err(element, format!("identifier {token}: {e}"))),
-        8 => Err(err(
-            element,
-            "extended identifiers are not used by this bus",
-        )),
-        _ => Err(err(
-            element,
-            format!("identifier {token} must have 3 hex digits"),
-        )),
+        3 => u32::from_str_radix(token, 16).map_err(|e| err(element, format!("identifier {token}: {e}"))),
+        8 => Err(err(element, "extended identifiers are not used by this bus")),
+        _ => Err(err(element, format!("identifier {token} must have 3 hex digits"))),
     }
 }
 
 fn parse_byte(element: &str, token: &str) -> Result<u8, ElementError> {
     if token.is_empty() || token.len() > 2 {
-        return Err(err(
-            element,
-            format!("data byte {token} must be 1 or 2 hex digits"),
-        ));
+        return Err(err(element, format!("data byte {token} must be 1 or 2 hex digits")));
     }
     u8::from_str_radix(token, 16).map_err(|e| err(element, format!("data byte {token}: {e}")))
 }
@@ -145,15 +132,9 @@ fn parse_data(element: &str, tokens: &[&str]) -> Result<Vec<u8>, ElementError> {
         [] => Ok(Vec::new()),
         [one] if one.len() > 2 => {
             if one.len() % 2 != 0 || one.len() > 16 {
-                return Err(err(
-                    element,
-                    format!("data {one} is not 0–8 hex byte pairs"),
-                ));
+                return Err(err(element, format!("data {one} is not 0–8 hex byte pairs")));
             }
-            (0..one.len())
-                .step_by(2)
-                .map(|i| parse_byte(element, &one[i..i + 2]))
-                .collect()
+            (0..one.len()).step_by(2).map(|i| parse_byte(element, &one[i..i + 2])).collect()
         }
         many => many.iter().map(|t| parse_byte(element, t)).collect(),
     }
@@ -173,14 +154,9 @@ pub fn parse_server(element: &str) -> Result<ServerElement, ElementError> {
         ["error", rest @ ..] => Ok(ServerElement::Error(rest.join(" "))),
         ["frame", id, time, data @ ..] => {
             let id = parse_id(element, id)?;
-            let time_s: f64 = time
-                .parse()
-                .map_err(|_| err(element, format!("time stamp {time}")))?;
+            let time_s: f64 = time.parse().map_err(|_| err(element, format!("time stamp {time}")))?;
             let data = parse_data(element, data)?;
-            Ok(ServerElement::Frame {
-                frame: frame_of(element, id, &data)?,
-                time_s,
-            })
+            Ok(ServerElement::Frame { frame: frame_of(element, id, &data)?, time_s })
         }
         _ => Err(err(element, "not a socketcand server element")),
     }
@@ -196,21 +172,15 @@ pub fn parse_client(element: &str) -> Result<ClientElement, ElementError> {
         ["send", id, dlc, data @ ..] => {
             let id = parse_id(element, id)?;
             let dlc = usize::from(parse_byte(element, dlc)?);
-            let data = data
-                .iter()
-                .map(|t| parse_byte(element, t))
-                .collect::<Result<Vec<u8>, _>>()?;
+            let data = data.iter().map(|t| parse_byte(element, t)).collect::<Result<Vec<u8>, _>>()?;
             if dlc != data.len() {
-                return Err(err(
-                    element,
-                    format!("length {dlc} but {} data bytes", data.len()),
-                ));
+                return Err(err(element, format!("length {dlc} but {} data bytes", data.len())));
             }
             Ok(ClientElement::Send(frame_of(element, id, &data)?))
         }
         [
-            cmd @ ("bcmmode" | "controlmode" | "isotpmode" | "add" | "update" | "delete"
-            | "subscribe" | "unsubscribe" | "filter" | "statistics"),
+            cmd @ ("bcmmode" | "controlmode" | "isotpmode" | "add" | "update" | "delete" | "subscribe" | "unsubscribe"
+            | "filter" | "statistics"),
             ..,
         ] => Ok(ClientElement::Unsupported((*cmd).to_owned())),
         _ => Err(err(element, "not a socketcand client element")),
@@ -219,16 +189,9 @@ pub fn parse_client(element: &str) -> Result<ClientElement, ElementError> {
 
 /// `< frame ID SECONDS.MICROS DATA >`, appended to `out`.
 pub fn format_frame(out: &mut String, frame: &CanFrame, time_s: f64) {
-    let t = if time_s.is_finite() && time_s >= 0.0 {
-        time_s
-    } else {
-        0.0
-    };
+    let t = if time_s.is_finite() && time_s >= 0.0 { time_s } else { 0.0 };
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-    let (secs, micros) = (
-        t.trunc() as u64,
-        ((t.fract() * 1e6).round() as u64).min(999_999),
-    );
+    let (secs, micros) = (t.trunc() as u64, ((t.fract() * 1e6).round() as u64).min(999_999));
     let _ = write!(out, "< frame {:03X} {secs}.{micros:06} ", frame.id());
     for b in frame.payload() {
         let _ = write!(out, "{b:02X}");
@@ -274,25 +237,13 @@ mod tests {
         let mut out = String::new();
         format_frame(&mut out, &f, 12.5);
         assert_eq!(out, "< frame 184 12.500000 0A00FF7F >");
-        assert_eq!(
-            parse_server(&out[1..out.len() - 1]),
-            Ok(ServerElement::Frame {
-                frame: f,
-                time_s: 12.5
-            })
-        );
+        assert_eq!(parse_server(&out[1..out.len() - 1]), Ok(ServerElement::Frame { frame: f, time_s: 12.5 }));
         out.clear();
         format_send(&mut out, &f);
         assert_eq!(out, "< send 184 4 0A 00 FF 7F >");
-        assert_eq!(
-            parse_client(out.trim_start_matches('<').trim_end_matches('>').trim()),
-            Ok(ClientElement::Send(f))
-        );
+        assert_eq!(parse_client(out.trim_start_matches('<').trim_end_matches('>').trim()), Ok(ClientElement::Send(f)));
         // python-can writes bytes without zero padding, and empty frames with a double space.
-        assert_eq!(
-            parse_client("send 184 4 a 0 ff 7f"),
-            Ok(ClientElement::Send(f))
-        );
+        assert_eq!(parse_client("send 184 4 a 0 ff 7f"), Ok(ClientElement::Send(f)));
         let empty = CanFrame::data(0x200, &[]).expect("frame");
         assert_eq!(parse_client("send 200 0 "), Ok(ClientElement::Send(empty)));
         out.clear();
@@ -314,19 +265,10 @@ mod tests {
             "sned 184 0",
             "",
         ] {
-            assert!(
-                parse_client(bad).is_err() || parse_server(bad).is_err(),
-                "{bad}"
-            );
+            assert!(parse_client(bad).is_err() || parse_server(bad).is_err(), "{bad}");
         }
         assert!(parse_client("send 800 0").is_err());
-        assert_eq!(
-            parse_client("bcmmode"),
-            Ok(ClientElement::Unsupported("bcmmode".into()))
-        );
-        assert_eq!(
-            parse_server("error could not open bus"),
-            Ok(ServerElement::Error("could not open bus".into()))
-        );
+        assert_eq!(parse_client("bcmmode"), Ok(ClientElement::Unsupported("bcmmode".into())));
+        assert_eq!(parse_server("error could not open bus"), Ok(ServerElement::Error("could not open bus".into())));
     }
 }

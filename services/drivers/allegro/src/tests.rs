@@ -75,9 +75,7 @@ impl Model {
                 for finger in 0..4u8 {
                     let fi = usize::from(finger);
                     let raw = [0, 1, 2, 3].map(|k| codec::rad_to_counts(q[4 * fi + k]));
-                    let frame = Message::FingerPosition { finger, raw }
-                        .encode(0)
-                        .expect("encode");
+                    let frame = Message::FingerPosition { finger, raw }.encode(0).expect("encode");
                     // The driver may be gone; keep reading what it sent last.
                     let _ = bus.send(&frame);
                 }
@@ -87,8 +85,7 @@ impl Model {
                 {
                     let junk = [
                         CanFrame::data(0x7FF, &[1, 2, 3]).expect("frame"),
-                        CanFrame::data(codec::can_id(codec::id::FINGER_POSITION, 0), &[1, 2])
-                            .expect("frame"),
+                        CanFrame::data(codec::can_id(codec::id::FINGER_POSITION, 0), &[1, 2]).expect("frame"),
                     ];
                     for j in junk {
                         let _ = bus.send(&j);
@@ -96,12 +93,7 @@ impl Model {
                 }
             }
         });
-        Self {
-            stop,
-            pause,
-            log,
-            thread: Some(thread),
-        }
+        Self { stop, pause, log, thread: Some(thread) }
     }
 }
 
@@ -116,11 +108,7 @@ impl Drop for Model {
 
 fn driver_on(bus: memory::MemoryBus) -> AllegroDriver {
     let slot = Arc::new(Mutex::new(Some(bus)));
-    let cfg = DriverConfig {
-        stream_timeout_ms: 100.0,
-        restart_after_ms: 300.0,
-        ..DriverConfig::default()
-    };
+    let cfg = DriverConfig { stream_timeout_ms: 100.0, restart_after_ms: 300.0, ..DriverConfig::default() };
     AllegroDriver::start_with(
         cfg,
         Box::new(move || match slot.lock().expect("slot").take() {
@@ -153,52 +141,35 @@ fn startup_sequence_then_pd_moves_the_joints_to_clamped_targets() {
             &[
                 Message::SystemOff,
                 Message::HandInfoRequest,
-                Message::SetPeriod {
-                    position_ms: 3,
-                    imu_ms: 0,
-                    temperature_ms: 0
-                },
+                Message::SetPeriod { position_ms: 3, imu_ms: 0, temperature_ms: 0 },
                 Message::SystemOn
             ]
         );
     }
     let mut targets = [0.5; HAND_DOF];
     targets[0] = 2.0; // beyond the abduction limit of 0.47
-    h.set_command(JointCommand {
-        targets_rad: targets,
-        torque_limit_nm: 0.6,
-        enabled: true,
-    });
+    h.set_command(JointCommand { targets_rad: targets, torque_limit_nm: 0.6, enabled: true });
     wait_for("joints at their targets", || {
         let r = h.reading();
         (0..HAND_DOF).all(|j| (r.q_rad[j] - r.targets_rad[j]).abs() < 0.02)
     });
     let r = h.reading();
-    assert!(
-        (r.targets_rad[0] - 0.47).abs() < 1e-12,
-        "target clamped to the limit"
-    );
+    assert!((r.targets_rad[0] - 0.47).abs() < 1e-12, "target clamped to the limit");
     assert!(r.counters.clamped_targets > 0);
     assert!(r.counters.malformed_frames > 0, "garbage was counted");
-    assert!(r.pwm.iter().enumerate().all(
-        |(j, p)| f64::from(p.unsigned_abs()) <= DriverConfig::default().pwm.joint_limit_pwm[j]
-    ));
+    assert!(
+        r.pwm
+            .iter()
+            .enumerate()
+            .all(|(j, p)| f64::from(p.unsigned_abs()) <= DriverConfig::default().pwm.joint_limit_pwm[j])
+    );
     drop(driver);
-    wait_for("the shutdown frames", || {
-        model.log.lock().expect("log").received.last() == Some(&Message::SystemOff)
-    });
+    wait_for("the shutdown frames", || model.log.lock().expect("log").received.last() == Some(&Message::SystemOff));
     let log = model.log.lock().expect("log");
     let tail = &log.received[log.received.len() - 2..];
     assert_eq!(
         tail,
-        &[
-            Message::SetPeriod {
-                position_ms: 0,
-                imu_ms: 0,
-                temperature_ms: 0
-            },
-            Message::SystemOff
-        ],
+        &[Message::SetPeriod { position_ms: 0, imu_ms: 0, temperature_ms: 0 }, Message::SystemOff],
         "shutdown sequence"
     );
     assert_eq!(log.pwm, [0; HAND_DOF], "zero torques before stopping");
@@ -210,34 +181,17 @@ fn torques_stop_with_the_stream_and_resume_after_a_restart() {
     let model = Model::start(hand_bus, None);
     let driver = driver_on(drv_bus);
     let h = driver.handle();
-    h.set_command(JointCommand {
-        targets_rad: [1.0; HAND_DOF],
-        torque_limit_nm: 0.6,
-        enabled: true,
-    });
+    h.set_command(JointCommand { targets_rad: [1.0; HAND_DOF], torque_limit_nm: 0.6, enabled: true });
     wait_for("running", || h.reading().status == DriverStatus::Running);
     model.pause.store(true, Ordering::Relaxed);
-    wait_for("stream lost", || {
-        h.reading().status == DriverStatus::StreamLost
-    });
-    let torque_frames = |log: &ModelLog| {
-        log.received
-            .iter()
-            .filter(|m| matches!(m, Message::SetTorque { .. }))
-            .count()
-    };
+    wait_for("stream lost", || h.reading().status == DriverStatus::StreamLost);
+    let torque_frames = |log: &ModelLog| log.received.iter().filter(|m| matches!(m, Message::SetTorque { .. })).count();
     let before = torque_frames(&model.log.lock().expect("log"));
     std::thread::sleep(Duration::from_millis(200));
-    assert_eq!(
-        torque_frames(&model.log.lock().expect("log")),
-        before,
-        "no torque without positions"
-    );
+    assert_eq!(torque_frames(&model.log.lock().expect("log")), before, "no torque without positions");
     wait_for("a restart", || h.reading().counters.restarts > 0);
     model.pause.store(false, Ordering::Relaxed);
-    wait_for("running again", || {
-        h.reading().status == DriverStatus::Running
-    });
+    wait_for("running again", || h.reading().status == DriverStatus::Running);
     assert!(h.reading().counters.stream_losses >= 1);
 }
 
@@ -251,20 +205,12 @@ fn a_disabled_command_sends_zero_torque_and_bad_targets_never_move_a_joint() {
     assert!(r.pwm.iter().all(|p| *p == 0), "disabled: zero torque");
     let mut targets = [f64::NAN; HAND_DOF];
     targets[1] = 1.0;
-    h.set_command(JointCommand {
-        targets_rad: targets,
-        torque_limit_nm: 0.6,
-        enabled: true,
-    });
+    h.set_command(JointCommand { targets_rad: targets, torque_limit_nm: 0.6, enabled: true });
     let c = h.reading().counters.cycles;
     let r = h.wait_cycle(c + 5, WAIT).expect("cycles");
     assert!(r.counters.invalid_targets > 0);
     assert!(r.pwm[1] > 0);
     for j in (0..HAND_DOF).filter(|j| *j != 1) {
-        assert!(
-            f64::from(r.pwm[j].abs()) <= 0.04 * 1200.0 * 2.0,
-            "joint {j} pushed by a NaN target: {}",
-            r.pwm[j]
-        );
+        assert!(f64::from(r.pwm[j].abs()) <= 0.04 * 1200.0 * 2.0, "joint {j} pushed by a NaN target: {}", r.pwm[j]);
     }
 }

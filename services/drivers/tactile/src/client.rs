@@ -159,10 +159,7 @@ impl Staleness {
 impl TactileDriver {
     pub fn new(cfg: TactileDriverConfig) -> Result<Self, String> {
         cfg.validate()?;
-        Ok(Self {
-            cfg,
-            counters: Arc::new(TactileCounters::default()),
-        })
+        Ok(Self { cfg, counters: Arc::new(TactileCounters::default()) })
     }
 
     #[must_use]
@@ -277,11 +274,7 @@ impl TactileDriver {
             };
             c.disconnects.fetch_add(1, Relaxed);
             warn!("tactile: {}: {reason}", cfg.url);
-            if events
-                .send(TactileEvent::Disconnected(reason))
-                .await
-                .is_err()
-            {
+            if events.send(TactileEvent::Disconnected(reason)).await.is_err() {
                 return;
             }
         }
@@ -290,10 +283,7 @@ impl TactileDriver {
     async fn mark_stale(&self, st: &mut Staleness, events: &mpsc::Sender<TactileEvent>) -> bool {
         st.stale = true;
         self.counters.stale_episodes.fetch_add(1, Relaxed);
-        warn!(
-            "tactile: no valid frame for {} ms: stream stale",
-            self.cfg.stale_after_ms
-        );
+        warn!("tactile: no valid frame for {} ms: stream stale", self.cfg.stale_after_ms);
         events.send(TactileEvent::Stale).await.is_ok()
     }
 }

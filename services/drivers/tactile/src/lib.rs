@@ -18,9 +18,7 @@ pub mod processing;
 pub mod xela;
 
 pub use client::{TactileCounters, TactileDriver, TactileDriverConfig, TactileEvent};
-pub use processing::{
-    FINGER_NAMES, FINGERS, FingerReading, Processed, ProcessingConfig, Processor, Reduction,
-};
+pub use processing::{FINGER_NAMES, FINGERS, FingerReading, Processed, ProcessingConfig, Processor, Reduction};
 pub use xela::{SensorInfo, SensorReading, XelaError, XelaMessage};
 
 #[cfg(test)]

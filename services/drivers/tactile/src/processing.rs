@@ -59,11 +59,7 @@ impl ProcessingConfig {
         if self.offset_frames == 0 {
             return Err("offset_frames must be at least 1".into());
         }
-        if let Some(c) = self
-            .counts_per_n
-            .iter()
-            .find(|c| !(c.is_finite() && **c != 0.0))
-        {
+        if let Some(c) = self.counts_per_n.iter().find(|c| !(c.is_finite() && **c != 0.0)) {
             return Err(format!("counts_per_n {c} must be finite and non-zero"));
         }
         if !(self.contact_on_n.is_finite()
@@ -118,21 +114,10 @@ struct FingerState {
 /// Rows × columns of a patch of `n` taxels (square when it is one).
 #[must_use]
 pub fn grid_of(n: usize) -> (u32, u32) {
-    #[allow(
-        clippy::cast_possible_truncation,
-        clippy::cast_sign_loss,
-        clippy::cast_precision_loss
-    )]
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
     let side = (n as f64).sqrt().round() as usize;
     let n32 = u32::try_from(n).unwrap_or(u32::MAX);
-    if side * side == n {
-        (
-            u32::try_from(side).unwrap_or(1),
-            u32::try_from(side).unwrap_or(1),
-        )
-    } else {
-        (n32, 1)
-    }
+    if side * side == n { (u32::try_from(side).unwrap_or(1), u32::try_from(side).unwrap_or(1)) } else { (n32, 1) }
 }
 
 /// The stateful processor: offsets per finger, contact state per finger.
@@ -145,10 +130,7 @@ pub struct Processor {
 impl Processor {
     #[must_use]
     pub fn new(cfg: ProcessingConfig) -> Self {
-        Self {
-            cfg,
-            fingers: Default::default(),
-        }
+        Self { cfg, fingers: Default::default() }
     }
 
     /// Forgets the offsets (captured again from the next frames) and the contact states.
@@ -159,10 +141,7 @@ impl Processor {
     /// Whether every configured finger has its offsets.
     #[must_use]
     pub fn calibrated(&self) -> bool {
-        self.fingers
-            .iter()
-            .zip(self.cfg.sensor_keys)
-            .all(|(f, key)| key == 0 || f.offsets.is_some())
+        self.fingers.iter().zip(self.cfg.sensor_keys).all(|(f, key)| key == 0 || f.offsets.is_some())
     }
 
     /// Processes one frame. `None` while no finger has its offsets yet; a finger whose
@@ -180,11 +159,7 @@ impl Processor {
             let st = &mut self.fingers[f];
             if st.taxels != s.raw.len() {
                 // A different patch (or the first frame): start the capture over.
-                *st = FingerState {
-                    taxels: s.raw.len(),
-                    sum: vec![[0.0; 3]; s.raw.len()],
-                    ..FingerState::default()
-                };
+                *st = FingerState { taxels: s.raw.len(), sum: vec![[0.0; 3]; s.raw.len()], ..FingerState::default() };
             }
             let Some(offsets) = &st.offsets else {
                 for (acc, r) in st.sum.iter_mut().zip(&s.raw) {
@@ -204,10 +179,7 @@ impl Processor {
                 .raw
                 .iter()
                 .zip(offsets)
-                .map(|(r, o)| {
-                    [0, 1, 2]
-                        .map(|axis| (f64::from(r[axis]) - o[axis]) / self.cfg.counts_per_n[axis])
-                })
+                .map(|(r, o)| [0, 1, 2].map(|axis| (f64::from(r[axis]) - o[axis]) / self.cfg.counts_per_n[axis]))
                 .collect();
             let (mut best, mut best_f, mut sum) = (0usize, f64::NEG_INFINITY, 0.0);
             for (i, t) in force.iter().enumerate() {
@@ -224,11 +196,7 @@ impl Processor {
                 Reduction::Mean => sum / force.len().max(1) as f64,
                 Reduction::Max => max_f,
             };
-            st.in_contact = if st.in_contact {
-                max_f > self.cfg.contact_off_n
-            } else {
-                max_f > self.cfg.contact_on_n
-            };
+            st.in_contact = if st.in_contact { max_f > self.cfg.contact_off_n } else { max_f > self.cfg.contact_on_n };
             let (rows, cols) = grid_of(s.raw.len());
             out.fingers[f] = FingerReading {
                 present: true,
@@ -242,11 +210,7 @@ impl Processor {
                 max_taxel_force_n: max_f,
             };
         }
-        if out.fingers.iter().any(|f| f.present) {
-            Some(out)
-        } else {
-            None
-        }
+        if out.fingers.iter().any(|f| f.present) { Some(out) } else { None }
     }
 }
 
@@ -270,78 +234,34 @@ mod tests {
 
     #[test]
     fn offsets_then_forces_reduced_by_mean_or_max_with_hysteresis() {
-        let cfg = ProcessingConfig {
-            offset_frames: 3,
-            ..ProcessingConfig::default()
-        };
+        let cfg = ProcessingConfig { offset_frames: 3, ..ProcessingConfig::default() };
         let mut mean = Processor::new(cfg.clone());
-        let mut max = Processor::new(ProcessingConfig {
-            reduction: Reduction::Max,
-            ..cfg
-        });
-        for rest in [
-            [31990, 32000, 32010, 32000],
-            [32000, 32000, 32000, 32000],
-            [32010, 32000, 31990, 32000],
-        ] {
+        let mut max = Processor::new(ProcessingConfig { reduction: Reduction::Max, ..cfg });
+        for rest in [[31990, 32000, 32010, 32000], [32000, 32000, 32000, 32000], [32010, 32000, 31990, 32000]] {
             assert!(mean.process(&frame(rest)).is_none(), "still capturing");
             assert!(max.process(&frame(rest)).is_none());
         }
         // 300 counts/N: 1 N on taxel 2 only.
-        let p = mean
-            .process(&frame([32000, 32000, 32300, 32000]))
-            .expect("calibrated");
-        let m = max
-            .process(&frame([32000, 32000, 32300, 32000]))
-            .expect("calibrated");
-        assert!(
-            (p.fingers[0].normal_force_n - 0.25).abs() < 1e-9,
-            "{}",
-            p.fingers[0].normal_force_n
-        );
+        let p = mean.process(&frame([32000, 32000, 32300, 32000])).expect("calibrated");
+        let m = max.process(&frame([32000, 32000, 32300, 32000])).expect("calibrated");
+        assert!((p.fingers[0].normal_force_n - 0.25).abs() < 1e-9, "{}", p.fingers[0].normal_force_n);
         assert!((m.fingers[0].normal_force_n - 1.0).abs() < 1e-9);
         assert!(p.fingers[0].in_contact && m.fingers[3].in_contact);
         assert_eq!(p.fingers[0].contact_taxel, 2);
         assert_eq!((p.fingers[0].rows, p.fingers[0].cols), (2, 2));
         // 0.2 N: between the thresholds, the contact holds; below off it ends.
-        assert!(
-            mean.process(&frame([32000, 32000, 32060, 32000]))
-                .expect("frame")
-                .fingers[0]
-                .in_contact
-        );
-        assert!(
-            !mean
-                .process(&frame([32000, 32000, 32030, 32000]))
-                .expect("frame")
-                .fingers[0]
-                .in_contact
-        );
+        assert!(mean.process(&frame([32000, 32000, 32060, 32000])).expect("frame").fingers[0].in_contact);
+        assert!(!mean.process(&frame([32000, 32000, 32030, 32000])).expect("frame").fingers[0].in_contact);
         // 0.2 N from no contact does not start one.
-        assert!(
-            !mean
-                .process(&frame([32000, 32000, 32060, 32000]))
-                .expect("frame")
-                .fingers[0]
-                .in_contact
-        );
+        assert!(!mean.process(&frame([32000, 32000, 32060, 32000])).expect("frame").fingers[0].in_contact);
         // Pulling (negative normal) is no force.
-        assert_eq!(
-            mean.process(&frame([31000; 4])).expect("frame").fingers[1].normal_force_n,
-            0.0
-        );
+        assert_eq!(mean.process(&frame([31000; 4])).expect("frame").fingers[1].normal_force_n, 0.0);
     }
 
     #[test]
     fn a_missing_or_resized_sensor_is_handled() {
-        let mut p = Processor::new(ProcessingConfig {
-            offset_frames: 1,
-            ..ProcessingConfig::default()
-        });
-        assert!(
-            p.process(&frame([32000; 4])).is_none(),
-            "the first frame is the offset"
-        );
+        let mut p = Processor::new(ProcessingConfig { offset_frames: 1, ..ProcessingConfig::default() });
+        assert!(p.process(&frame([32000; 4])).is_none(), "the first frame is the offset");
         assert!(p.process(&frame([32000; 4])).is_some());
         let partial: Vec<SensorReading> = frame([32000; 4]).into_iter().take(3).collect();
         let out = p.process(&partial).expect("still calibrated");
@@ -349,10 +269,7 @@ mod tests {
         let mut resized = frame([32000; 4]);
         resized[0] = reading(1, &[32000; 16]);
         let out = p.process(&resized).expect("the other fingers");
-        assert!(
-            !out.fingers[0].present && out.fingers[1].present,
-            "a new patch needs new offsets"
-        );
+        assert!(!out.fingers[0].present && out.fingers[1].present, "a new patch needs new offsets");
         let out = p.process(&resized).expect("captured again");
         assert_eq!((out.fingers[0].rows, out.fingers[0].cols), (4, 4));
         assert_eq!(grid_of(6), (6, 1));
@@ -361,29 +278,8 @@ mod tests {
     #[test]
     fn configuration_is_checked() {
         assert!(ProcessingConfig::default().validate().is_ok());
-        assert!(
-            ProcessingConfig {
-                contact_off_n: 0.5,
-                ..ProcessingConfig::default()
-            }
-            .validate()
-            .is_err()
-        );
-        assert!(
-            ProcessingConfig {
-                counts_per_n: [1.0, 0.0, 1.0],
-                ..ProcessingConfig::default()
-            }
-            .validate()
-            .is_err()
-        );
-        assert!(
-            ProcessingConfig {
-                offset_frames: 0,
-                ..ProcessingConfig::default()
-            }
-            .validate()
-            .is_err()
-        );
+        assert!(ProcessingConfig { contact_off_n: 0.5, ..ProcessingConfig::default() }.validate().is_err());
+        assert!(ProcessingConfig { counts_per_n: [1.0, 0.0, 1.0], ..ProcessingConfig::default() }.validate().is_err());
+        assert!(ProcessingConfig { offset_frames: 0, ..ProcessingConfig::default() }.validate().is_err());
     }
 }

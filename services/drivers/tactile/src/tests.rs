@@ -15,25 +15,14 @@ const WAIT: Duration = Duration::from_secs(30);
 
 fn frame(n: u64, z: u16) -> String {
     let raw = [[32000u16, 32000, z]; 4];
-    let sensors: Vec<SensorOut<'_>> = (1..=4)
-        .map(|key| SensorOut {
-            key,
-            model: "uSPa22",
-            time_s: 1.0,
-            raw: &raw,
-            calibrated: None,
-        })
-        .collect();
+    let sensors: Vec<SensorOut<'_>> =
+        (1..=4).map(|key| SensorOut { key, model: "uSPa22", time_s: 1.0, raw: &raw, calibrated: None }).collect();
     let mut out = String::new();
     encode_frame(&mut out, n, 1.0, &sensors);
     out
 }
 
-async fn next(
-    rx: &mut mpsc::Receiver<TactileEvent>,
-    what: &str,
-    want: impl Fn(&TactileEvent) -> bool,
-) -> TactileEvent {
+async fn next(rx: &mut mpsc::Receiver<TactileEvent>, what: &str, want: impl Fn(&TactileEvent) -> bool) -> TactileEvent {
     let deadline = tokio::time::Instant::now() + WAIT;
     loop {
         match tokio::time::timeout_at(deadline, rx.recv()).await {
@@ -53,19 +42,9 @@ async fn frames_garbage_silence_and_reconnection() {
     let server = tokio::spawn(async move {
         for round in 0..2 {
             let (tcp, _) = listener.accept().await.expect("accept");
-            let mut ws = tokio_tungstenite::accept_async(tcp)
-                .await
-                .expect("handshake");
-            let info = (1..=4)
-                .map(|key| SensorInfo {
-                    key,
-                    model: "uSPa22".into(),
-                    taxels: 4,
-                })
-                .collect::<Vec<_>>();
-            ws.send(WsMessage::text(encode_welcome(&info, 0.0)))
-                .await
-                .expect("welcome");
+            let mut ws = tokio_tungstenite::accept_async(tcp).await.expect("handshake");
+            let info = (1..=4).map(|key| SensorInfo { key, model: "uSPa22".into(), taxels: 4 }).collect::<Vec<_>>();
+            ws.send(WsMessage::text(encode_welcome(&info, 0.0))).await.expect("welcome");
             for n in 0..40u64 {
                 // Garbage of every kind between good frames: never a crash, always counted.
                 let junk = [
@@ -74,12 +53,8 @@ async fn frames_garbage_silence_and_reconnection() {
                     r#"{"message": 5, "1": {"taxels": 4, "data": "zz"}}"#,
                     r#"{"message": "Hello"}"#,
                 ];
-                ws.send(WsMessage::text(junk[(n % 4) as usize]))
-                    .await
-                    .expect("junk");
-                ws.send(WsMessage::binary(vec![0xFF, 0xFE]))
-                    .await
-                    .expect("binary junk");
+                ws.send(WsMessage::text(junk[(n % 4) as usize])).await.expect("junk");
+                ws.send(WsMessage::binary(vec![0xFF, 0xFE])).await.expect("binary junk");
                 let z = if n >= 30 { 32300 } else { 32000 };
                 ws.send(WsMessage::text(frame(n, z))).await.expect("frame");
                 tokio::time::sleep(Duration::from_millis(10)).await;
@@ -109,57 +84,24 @@ async fn frames_garbage_silence_and_reconnection() {
         let _ = stop_rx.await;
     }));
 
-    next(
-        &mut rx,
-        "the welcome",
-        |e| matches!(e, TactileEvent::Welcome(s) if s.len() == 4),
-    )
-    .await;
-    let pressed = next(
-        &mut rx,
-        "a pressed frame",
-        |e| matches!(e, TactileEvent::Frame(p) if p.fingers[0].in_contact),
-    )
-    .await;
-    let TactileEvent::Frame(p) = pressed else {
-        unreachable!()
-    };
-    assert!(
-        (p.fingers[2].normal_force_n - 1.0).abs() < 1e-6,
-        "1 N on every taxel: {}",
-        p.fingers[2].normal_force_n
-    );
-    next(&mut rx, "stale on a silent socket", |e| {
-        *e == TactileEvent::Stale
-    })
-    .await;
+    next(&mut rx, "the welcome", |e| matches!(e, TactileEvent::Welcome(s) if s.len() == 4)).await;
+    let pressed =
+        next(&mut rx, "a pressed frame", |e| matches!(e, TactileEvent::Frame(p) if p.fingers[0].in_contact)).await;
+    let TactileEvent::Frame(p) = pressed else { unreachable!() };
+    assert!((p.fingers[2].normal_force_n - 1.0).abs() < 1e-6, "1 N on every taxel: {}", p.fingers[2].normal_force_n);
+    next(&mut rx, "stale on a silent socket", |e| *e == TactileEvent::Stale).await;
     go_silent_tx.send(()).await.expect("signal");
-    next(&mut rx, "the disconnection", |e| {
-        matches!(e, TactileEvent::Disconnected(_))
-    })
-    .await;
-    next(&mut rx, "the reconnection", |e| {
-        *e == TactileEvent::Connected
-    })
-    .await;
+    next(&mut rx, "the disconnection", |e| matches!(e, TactileEvent::Disconnected(_))).await;
+    next(&mut rx, "the reconnection", |e| *e == TactileEvent::Connected).await;
     // Offsets were kept across the reconnection: the first frame is already calibrated.
-    next(&mut rx, "a frame after reconnecting", |e| {
-        matches!(e, TactileEvent::Frame(_))
-    })
-    .await;
+    next(&mut rx, "a frame after reconnecting", |e| matches!(e, TactileEvent::Frame(_))).await;
     let snap = counters.snapshot();
     let get = |name: &str| snap.iter().find(|(n, _)| *n == name).map_or(0, |(_, v)| *v);
     assert!(get("malformed_messages") >= 10, "{snap:?}");
     assert!(get("bad_sensors") >= 4, "{snap:?}");
-    assert!(
-        get("stale_episodes") >= 1 && get("connects") == 2,
-        "{snap:?}"
-    );
+    assert!(get("stale_episodes") >= 1 && get("connects") == 2, "{snap:?}");
     let _ = stop_tx.send(());
-    tokio::time::timeout(WAIT, task)
-        .await
-        .expect("driver stops")
-        .expect("no panic");
+    tokio::time::timeout(WAIT, task).await.expect("driver stops").expect("no panic");
     server.abort();
 }
 
@@ -179,25 +121,14 @@ async fn no_server_is_reported_stale_and_retried() {
     let counters = driver.counters();
     let (tx, mut rx) = mpsc::channel(8);
     let task = tokio::spawn(driver.run(tx, std::future::pending()));
-    next(&mut rx, "stale without a server", |e| {
-        *e == TactileEvent::Stale
-    })
-    .await;
+    next(&mut rx, "stale without a server", |e| *e == TactileEvent::Stale).await;
     let deadline = tokio::time::Instant::now() + WAIT;
-    while counters
-        .connect_failures
-        .load(std::sync::atomic::Ordering::Relaxed)
-        < 2
-    {
+    while counters.connect_failures.load(std::sync::atomic::Ordering::Relaxed) < 2 {
         assert!(tokio::time::Instant::now() < deadline, "no retries");
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     task.abort();
     assert!(
-        TactileDriver::new(TactileDriverConfig {
-            url: "http://x".into(),
-            ..TactileDriverConfig::default()
-        })
-        .is_err()
+        TactileDriver::new(TactileDriverConfig { url: "http://x".into(), ..TactileDriverConfig::default() }).is_err()
     );
 }

@@ -67,32 +67,17 @@ pub enum XelaMessage {
 }
 
 fn sensor_err(key: &str, reason: impl Into<String>) -> XelaError {
-    XelaError::Sensor {
-        key: key.chars().take(16).collect(),
-        reason: reason.into(),
-    }
+    XelaError::Sensor { key: key.chars().take(16).collect(), reason: reason.into() }
 }
 
 fn numeric_members(obj: &Map<String, Value>) -> impl Iterator<Item = (u32, &String, &Value)> {
-    obj.iter()
-        .filter_map(|(k, v)| k.parse::<u32>().ok().map(|n| (n, k, v)))
+    obj.iter().filter_map(|(k, v)| k.parse::<u32>().ok().map(|n| (n, k, v)))
 }
 
 fn parse_hex_list(key: &str, data: &str, taxels: usize) -> Result<Vec<[u16; 3]>, XelaError> {
-    let values: Vec<&str> = if data.trim().is_empty() {
-        Vec::new()
-    } else {
-        data.split(',').collect()
-    };
+    let values: Vec<&str> = if data.trim().is_empty() { Vec::new() } else { data.split(',').collect() };
     if values.len() != 3 * taxels {
-        return Err(sensor_err(
-            key,
-            format!(
-                "{} values for {taxels} taxels (expected {})",
-                values.len(),
-                3 * taxels
-            ),
-        ));
+        return Err(sensor_err(key, format!("{} values for {taxels} taxels (expected {})", values.len(), 3 * taxels)));
     }
     let mut out = Vec::with_capacity(taxels);
     for chunk in values.chunks_exact(3) {
@@ -102,14 +87,10 @@ fn parse_hex_list(key: &str, data: &str, taxels: usize) -> Result<Vec<[u16; 3]>,
             if v.is_empty() || v.len() > 4 {
                 return Err(sensor_err(
                     key,
-                    format!(
-                        "`{}` is not a 16-bit hex value",
-                        v.chars().take(12).collect::<String>()
-                    ),
+                    format!("`{}` is not a 16-bit hex value", v.chars().take(12).collect::<String>()),
                 ));
             }
-            t[axis] = u16::from_str_radix(v, 16)
-                .map_err(|_| sensor_err(key, format!("`{v}` is not a hex value")))?;
+            t[axis] = u16::from_str_radix(v, 16).map_err(|_| sensor_err(key, format!("`{v}` is not a hex value")))?;
         }
         out.push(t);
     }
@@ -117,62 +98,32 @@ fn parse_hex_list(key: &str, data: &str, taxels: usize) -> Result<Vec<[u16; 3]>,
 }
 
 fn parse_sensor(key_num: u32, key: &str, v: &Value) -> Result<SensorReading, XelaError> {
-    let obj = v
-        .as_object()
-        .ok_or_else(|| sensor_err(key, "not an object"))?;
-    let taxels = obj
-        .get("taxels")
-        .and_then(Value::as_u64)
-        .ok_or_else(|| sensor_err(key, "no taxel count"))?;
+    let obj = v.as_object().ok_or_else(|| sensor_err(key, "not an object"))?;
+    let taxels = obj.get("taxels").and_then(Value::as_u64).ok_or_else(|| sensor_err(key, "no taxel count"))?;
     let taxels = usize::try_from(taxels)
         .ok()
         .filter(|n| *n > 0 && *n <= 1024)
         .ok_or_else(|| sensor_err(key, format!("taxel count {taxels} out of 1..=1024")))?;
-    let data = obj
-        .get("data")
-        .and_then(Value::as_str)
-        .ok_or_else(|| sensor_err(key, "no `data` string"))?;
+    let data = obj.get("data").and_then(Value::as_str).ok_or_else(|| sensor_err(key, "no `data` string"))?;
     let raw = parse_hex_list(key, data, taxels)?;
     let time_s = match obj.get("time") {
         None => 0.0,
-        Some(t) => t
-            .as_f64()
-            .filter(|t| t.is_finite())
-            .ok_or_else(|| sensor_err(key, "`time` is not a number"))?,
+        Some(t) => t.as_f64().filter(|t| t.is_finite()).ok_or_else(|| sensor_err(key, "`time` is not a number"))?,
     };
-    let model = obj
-        .get("model")
-        .and_then(Value::as_str)
-        .unwrap_or("unknown")
-        .chars()
-        .take(32)
-        .collect();
+    let model = obj.get("model").and_then(Value::as_str).unwrap_or("unknown").chars().take(32).collect();
     let calibrated = match obj.get("calibrated") {
         None | Some(Value::Null) => None,
         Some(Value::Array(a)) => {
             if a.len() != 3 * taxels {
-                return Err(sensor_err(
-                    key,
-                    format!("{} calibrated values for {taxels} taxels", a.len()),
-                ));
+                return Err(sensor_err(key, format!("{} calibrated values for {taxels} taxels", a.len())));
             }
-            let flat: Option<Vec<f64>> = a
-                .iter()
-                .map(|x| x.as_f64().filter(|f| f.is_finite()))
-                .collect();
-            let flat =
-                flat.ok_or_else(|| sensor_err(key, "calibrated values must be finite numbers"))?;
+            let flat: Option<Vec<f64>> = a.iter().map(|x| x.as_f64().filter(|f| f.is_finite())).collect();
+            let flat = flat.ok_or_else(|| sensor_err(key, "calibrated values must be finite numbers"))?;
             Some(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
         }
         Some(_) => return Err(sensor_err(key, "`calibrated` is not a list")),
     };
-    Ok(SensorReading {
-        key: key_num,
-        model,
-        time_s,
-        raw,
-        calibrated,
-    })
+    Ok(SensorReading { key: key_num, model, time_s, raw, calibrated })
 }
 
 /// Parses one WebSocket text message.
@@ -181,9 +132,7 @@ pub fn parse(text: &str) -> Result<XelaMessage, XelaError> {
         return Err(XelaError::TooLarge(text.len()));
     }
     let v: Value = serde_json::from_str(text).map_err(|e| XelaError::Json(e.to_string()))?;
-    let obj = v
-        .as_object()
-        .ok_or_else(|| XelaError::Shape("not a JSON object".into()))?;
+    let obj = v.as_object().ok_or_else(|| XelaError::Shape("not a JSON object".into()))?;
     match obj.get("message") {
         Some(Value::String(s)) if s == "Welcome" => {
             let mut sensors: Vec<SensorInfo> = numeric_members(obj)
@@ -191,13 +140,7 @@ pub fn parse(text: &str) -> Result<XelaMessage, XelaError> {
                     let o = v.as_object()?;
                     Some(SensorInfo {
                         key,
-                        model: o
-                            .get("model")
-                            .and_then(Value::as_str)
-                            .unwrap_or("unknown")
-                            .chars()
-                            .take(32)
-                            .collect(),
+                        model: o.get("model").and_then(Value::as_str).unwrap_or("unknown").chars().take(32).collect(),
                         taxels: o
                             .get("taxels")
                             .and_then(Value::as_u64)
@@ -223,16 +166,11 @@ pub fn parse(text: &str) -> Result<XelaMessage, XelaError> {
             if sensors.is_empty() && errors.is_empty() {
                 return Err(XelaError::Shape("a frame without sensors".into()));
             }
-            Ok(XelaMessage::Frame {
-                number,
-                sensors,
-                errors,
-            })
+            Ok(XelaMessage::Frame { number, sensors, errors })
         }
-        Some(other) => Err(XelaError::Shape(format!(
-            "`message` is {}",
-            other.to_string().chars().take(32).collect::<String>()
-        ))),
+        Some(other) => {
+            Err(XelaError::Shape(format!("`message` is {}", other.to_string().chars().take(32).collect::<String>())))
+        }
         None => Err(XelaError::Shape("no `message` field".into())),
     }
 }
@@ -322,28 +260,11 @@ mod tests {
             42,
             1.5,
             &[
-                SensorOut {
-                    key: 2,
-                    model: "uSPa22",
-                    time_s: 1.25,
-                    raw: &raw,
-                    calibrated: Some(&cal),
-                },
-                SensorOut {
-                    key: 1,
-                    model: "uSPa22",
-                    time_s: 1.25,
-                    raw: &raw,
-                    calibrated: None,
-                },
+                SensorOut { key: 2, model: "uSPa22", time_s: 1.25, raw: &raw, calibrated: Some(&cal) },
+                SensorOut { key: 1, model: "uSPa22", time_s: 1.25, raw: &raw, calibrated: None },
             ],
         );
-        let XelaMessage::Frame {
-            number,
-            sensors,
-            errors,
-        } = parse(&out).expect("parses")
-        else {
+        let XelaMessage::Frame { number, sensors, errors } = parse(&out).expect("parses") else {
             panic!("not a frame")
         };
         assert_eq!(number, 42);
@@ -353,30 +274,16 @@ mod tests {
         assert_eq!(sensors[1].raw, raw.to_vec());
         assert_eq!(sensors[1].calibrated.as_deref(), Some(&cal[..]));
         assert!((sensors[1].time_s - 1.25).abs() < 1e-12);
-        assert!(
-            out.contains("\"data\":\"7D00,7918,80E8,0000,FFFF,7D00\""),
-            "{out}"
-        );
+        assert!(out.contains("\"data\":\"7D00,7918,80E8,0000,FFFF,7D00\""), "{out}");
     }
 
     #[test]
     fn welcome_round_trips() {
         let s = vec![
-            SensorInfo {
-                key: 1,
-                model: "uSPa44".into(),
-                taxels: 16,
-            },
-            SensorInfo {
-                key: 2,
-                model: "uSPa44".into(),
-                taxels: 16,
-            },
+            SensorInfo { key: 1, model: "uSPa44".into(), taxels: 16 },
+            SensorInfo { key: 2, model: "uSPa44".into(), taxels: 16 },
         ];
-        assert_eq!(
-            parse(&encode_welcome(&s, 0.0)),
-            Ok(XelaMessage::Welcome { sensors: s })
-        );
+        assert_eq!(parse(&encode_welcome(&s, 0.0)), Ok(XelaMessage::Welcome { sensors: s }));
     }
 
     #[test]
@@ -384,9 +291,7 @@ mod tests {
         let text = r#"{"message": 7, "time": 1700000000.5, "sensors": 1,
             "1": {"time": 1700000000.4, "sensor": "1", "model": "uSPa22", "taxels": 4,
                   "data": "7d00,7d01,7d02,7d03,7d04,7d05,7d06,7d07,7d08,7d09,7d0a,7d0b"}}"#;
-        let XelaMessage::Frame { sensors, .. } = parse(text).expect("parses") else {
-            panic!("frame")
-        };
+        let XelaMessage::Frame { sensors, .. } = parse(text).expect("parses") else { panic!("frame") };
         assert_eq!(sensors[0].raw[3], [0x7d09, 0x7d0a, 0x7d0b]);
     }
 
@@ -418,26 +323,13 @@ mod tests {
             r#"{"message": 1, "1": {"taxels": 1, "data": "1,2,3", "time": "now"}}"#,
         ];
         for bad in cases {
-            let Ok(XelaMessage::Frame {
-                sensors, errors, ..
-            }) = parse(bad)
-            else {
-                panic!("{bad}")
-            };
+            let Ok(XelaMessage::Frame { sensors, errors, .. }) = parse(bad) else { panic!("{bad}") };
             assert!(sensors.is_empty() && errors.len() == 1, "{bad}");
         }
         // One broken sensor does not hide the good one.
         let mixed = r#"{"message": 1, "1": {"taxels": 1, "data": "1,2,3"}, "2": {"taxels": 1, "data": "zz"}}"#;
-        let Ok(XelaMessage::Frame {
-            sensors, errors, ..
-        }) = parse(mixed)
-        else {
-            panic!("mixed")
-        };
+        let Ok(XelaMessage::Frame { sensors, errors, .. }) = parse(mixed) else { panic!("mixed") };
         assert_eq!((sensors.len(), errors.len()), (1, 1));
-        assert!(matches!(
-            parse(&"x".repeat(MAX_MESSAGE_BYTES + 1)),
-            Err(XelaError::TooLarge(_))
-        ));
+        assert!(matches!(parse(&"x".repeat(MAX_MESSAGE_BYTES + 1)), Err(XelaError::TooLarge(_))));
     }
 }

@@ -129,10 +129,7 @@ impl FakeDevice {
     /// Advances the dynamics to now, in fixed substeps.
     pub fn step(&mut self) {
         let now = Instant::now();
-        let elapsed = now
-            .duration_since(self.last_step)
-            .as_secs_f64()
-            .min(MAX_CATCH_UP_S);
+        let elapsed = now.duration_since(self.last_step).as_secs_f64().min(MAX_CATCH_UP_S);
         let steps = (elapsed / SUBSTEP_S).floor() as u32;
         if steps == 0 {
             return;
@@ -151,13 +148,9 @@ impl FakeDevice {
         let active = self.motors_active();
         let impedance = self.command_type == COMMAND_TYPE_IMPEDANCE;
         for i in 0..3 {
-            let rendered = if active && impedance {
-                self.applied[i]
-            } else {
-                0.0
-            };
-            let grip = GRIP_STIFFNESS_N_M * (self.hand_m[i] - self.position_m[i])
-                - GRIP_DAMPING_N_S_M * self.velocity_m_s[i];
+            let rendered = if active && impedance { self.applied[i] } else { 0.0 };
+            let grip =
+                GRIP_STIFFNESS_N_M * (self.hand_m[i] - self.position_m[i]) - GRIP_DAMPING_N_S_M * self.velocity_m_s[i];
             self.velocity_m_s[i] += (grip + rendered) / HANDLE_MASS_KG * dt;
             self.position_m[i] += self.velocity_m_s[i] * dt;
             if self.position_m[i].abs() > WORKSPACE_HALF_M {
@@ -170,8 +163,7 @@ impl FakeDevice {
             let force = if active { self.articular_force[j] } else { 0.0 };
             let equilibrium = self.finger_target_rad[j] - force / FINGER_STIFFNESS_N_RAD;
             self.finger_rad[j] += alpha * (equilibrium - self.finger_rad[j]);
-            self.finger_rad[j] =
-                self.finger_rad[j].clamp(FINGER_ANGLE_RANGE_RAD.0, FINGER_ANGLE_RANGE_RAD.1);
+            self.finger_rad[j] = self.finger_rad[j].clamp(FINGER_ANGLE_RANGE_RAD.0, FINGER_ANGLE_RANGE_RAD.1);
         }
     }
 
@@ -194,11 +186,7 @@ impl FakeDevice {
         if self.faults.nan_position {
             return [f32::NAN; 7];
         }
-        let p = if self.faults.out_of_range {
-            [1.0e3; 3]
-        } else {
-            self.position_m
-        };
+        let p = if self.faults.out_of_range { [1.0e3; 3] } else { self.position_m };
         let q = self.hand_orientation;
         [p[0], p[1], p[2], q[0], q[1], q[2], q[3]].map(|v| v as f32)
     }
@@ -225,11 +213,7 @@ impl FakeDevice {
             }
             return codes::NO_ERROR;
         }
-        let Ok(nums) = args
-            .iter()
-            .map(|w| w.parse::<f64>())
-            .collect::<Result<Vec<f64>, _>>()
-        else {
+        let Ok(nums) = args.iter().map(|w| w.parse::<f64>()).collect::<Result<Vec<f64>, _>>() else {
             return codes::SYNTAX_ERROR;
         };
         match (verb, nums.as_slice()) {
@@ -261,10 +245,7 @@ impl FakeDevice {
             "command_type" => vec![f64::from(self.command_type)],
             "indexing_mode" => vec![f64::from(self.indexing_mode)],
             "time_step" => vec![f64::from(self.time_step_s)],
-            "saturation" => vec![
-                f64::from(self.force_saturation_n),
-                f64::from(self.torque_saturation_nm),
-            ],
+            "saturation" => vec![f64::from(self.force_saturation_n), f64::from(self.torque_saturation_nm)],
             "position" => self.position_m.to_vec(),
             _ => return None,
         })

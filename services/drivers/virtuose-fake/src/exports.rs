@@ -92,18 +92,14 @@ pub extern "C" fn virtOpen(name: *const c_char) -> Ctx {
         return std::ptr::null_mut();
     }
     // SAFETY: a non-null, NUL-terminated C string, as the API contract says.
-    let address = unsafe { CStr::from_ptr(name) }
-        .to_string_lossy()
-        .into_owned();
+    let address = unsafe { CStr::from_ptr(name) }.to_string_lossy().into_owned();
     let dev = FakeDevice::new(&address);
     if dev.faults.fail_open {
         fail_global(codes::COMMUNICATION_FAILURE);
         return std::ptr::null_mut();
     }
     let ptr = Box::into_raw(Box::new(Mutex::new(dev)));
-    LIVE.lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .push(ptr as usize);
+    LIVE.lock().unwrap_or_else(|p| p.into_inner()).push(ptr as usize);
     ptr.cast()
 }
 
@@ -202,11 +198,7 @@ pub extern "C" fn virtSetSpeedFactor(vc: Ctx, factor: c_float) -> c_int {
 }
 
 #[unsafe(no_mangle)]
-pub extern "C" fn virtSaturateTorque(
-    vc: Ctx,
-    force_threshold: c_float,
-    moment_threshold: c_float,
-) -> c_int {
+pub extern "C" fn virtSaturateTorque(vc: Ctx, force_threshold: c_float, moment_threshold: c_float) -> c_int {
     with_device(vc, |d| {
         if !(force_threshold >= 0.0 && moment_threshold >= 0.0) {
             return codes::INCORRECT_VALUE;
@@ -262,11 +254,7 @@ pub extern "C" fn virtSetForce(vc: Ctx, force: *mut c_float) -> c_int {
 #[unsafe(no_mangle)]
 pub extern "C" fn virtGetArticularPosition(vc: Ctx, pos: *mut c_float) -> c_int {
     with_device(vc, |d| {
-        let a = if d.faults.nan_position {
-            [f32::NAN; 3]
-        } else {
-            d.finger_rad.map(|v| v as f32)
-        };
+        let a = if d.faults.nan_position { [f32::NAN; 3] } else { d.finger_rad.map(|v| v as f32) };
         write_floats(pos, &a)
     })
 }
@@ -289,18 +277,14 @@ pub extern "C" fn virtGetDeadMan(vc: Ctx, dead_man: *mut c_int) -> c_int {
 
 #[unsafe(no_mangle)]
 pub extern "C" fn virtGetEmergencyStop(vc: Ctx, emergency_stop: *mut c_int) -> c_int {
-    with_device(vc, |d| {
-        write_int(emergency_stop, c_int::from(d.emergency_stop))
-    })
+    with_device(vc, |d| write_int(emergency_stop, c_int::from(d.emergency_stop)))
 }
 
 #[unsafe(no_mangle)]
 pub extern "C" fn virtGetButton(vc: Ctx, button: c_int, state: *mut c_int) -> c_int {
-    with_device(vc, |d| {
-        match usize::try_from(button).ok().and_then(|i| d.buttons.get(i)) {
-            Some(pressed) => write_int(state, c_int::from(*pressed)),
-            None => codes::INCORRECT_VALUE,
-        }
+    with_device(vc, |d| match usize::try_from(button).ok().and_then(|i| d.buttons.get(i)) {
+        Some(pressed) => write_int(state, c_int::from(*pressed)),
+        None => codes::INCORRECT_VALUE,
     })
 }
 
@@ -311,9 +295,7 @@ pub extern "C" fn virtFakeCommand(vc: Ctx, command: *const c_char) -> c_int {
         return fail_global(codes::INCORRECT_VALUE);
     }
     // SAFETY: a non-null, NUL-terminated C string.
-    let text = unsafe { CStr::from_ptr(command) }
-        .to_string_lossy()
-        .into_owned();
+    let text = unsafe { CStr::from_ptr(command) }.to_string_lossy().into_owned();
     // Commands also reach an unresponsive device (that is how a test heals it).
     let addr = vc as usize;
     let live = LIVE.lock().unwrap_or_else(|p| p.into_inner());
@@ -325,29 +307,18 @@ pub extern "C" fn virtFakeCommand(vc: Ctx, command: *const c_char) -> c_int {
     let cell = unsafe { &*(addr as *const Mutex<FakeDevice>) };
     let mut dev = cell.lock().unwrap_or_else(|p| p.into_inner());
     dev.step();
-    if dev.command(&text) == codes::NO_ERROR {
-        OK
-    } else {
-        FAIL
-    }
+    if dev.command(&text) == codes::NO_ERROR { OK } else { FAIL }
 }
 
 /// Fake only: reads a named quantity into `out` (at most `n` floats); returns how many
 /// values the quantity has, or -1 for an unknown name.
 #[unsafe(no_mangle)]
-pub extern "C" fn virtFakeQuery(
-    vc: Ctx,
-    what: *const c_char,
-    out: *mut c_float,
-    n: c_int,
-) -> c_int {
+pub extern "C" fn virtFakeQuery(vc: Ctx, what: *const c_char, out: *mut c_float, n: c_int) -> c_int {
     if what.is_null() || out.is_null() {
         return fail_global(codes::INCORRECT_VALUE);
     }
     // SAFETY: a non-null, NUL-terminated C string.
-    let name = unsafe { CStr::from_ptr(what) }
-        .to_string_lossy()
-        .into_owned();
+    let name = unsafe { CStr::from_ptr(what) }.to_string_lossy().into_owned();
     let mut count: c_int = FAIL;
     let capacity = usize::try_from(n).unwrap_or(0);
     let addr = vc as usize;

@@ -93,11 +93,8 @@ impl VirtuoseLibrary {
     pub fn load(path: &Path) -> Result<Arc<Self>, DeviceError> {
         // SAFETY: loading a shared library runs its initialisers. The path is the user's
         // configured VirtuoseAPI (or the fake of this repository); that is the trust we give it.
-        let lib =
-            unsafe { libloading::Library::new(path) }.map_err(|e| DeviceError::LibraryLoad {
-                path: path.to_owned(),
-                reason: e.to_string(),
-            })?;
+        let lib = unsafe { libloading::Library::new(path) }
+            .map_err(|e| DeviceError::LibraryLoad { path: path.to_owned(), reason: e.to_string() })?;
         let missing: Vec<&'static str> = REQUIRED_SYMBOLS
             .iter()
             .copied()
@@ -107,11 +104,7 @@ impl VirtuoseLibrary {
             })
             .collect();
         if let Some((first, others)) = missing.split_first() {
-            return Err(DeviceError::MissingSymbol {
-                path: path.to_owned(),
-                symbol: first,
-                others: others.to_vec(),
-            });
+            return Err(DeviceError::MissingSymbol { path: path.to_owned(), symbol: first, others: others.to_vec() });
         }
         macro_rules! sym {
             ($name:literal) => {
@@ -146,11 +139,7 @@ impl VirtuoseLibrary {
             get_articular_position: sym!("virtGetArticularPosition"),
             set_articular_force: sym!("virtSetArticularForce"),
         };
-        Ok(Arc::new(Self {
-            path: path.to_owned(),
-            sym,
-            _lib: lib,
-        }))
+        Ok(Arc::new(Self { path: path.to_owned(), sym, _lib: lib }))
     }
 
     #[must_use]
@@ -165,9 +154,7 @@ impl VirtuoseLibrary {
             return "no message".into();
         }
         // SAFETY: non-null, NUL-terminated, owned by the library (we copy it at once).
-        unsafe { CStr::from_ptr(ptr) }
-            .to_string_lossy()
-            .into_owned()
+        unsafe { CStr::from_ptr(ptr) }.to_string_lossy().into_owned()
     }
 }
 
@@ -184,36 +171,22 @@ unsafe impl Send for Context {}
 
 impl std::fmt::Debug for Context {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "Context({} via {})",
-            self.address,
-            self.lib.path.display()
-        )
+        write!(f, "Context({} via {})", self.address, self.lib.path.display())
     }
 }
 
 impl Context {
     /// `virtOpen(address)`.
     pub fn open(lib: &Arc<VirtuoseLibrary>, address: &str) -> Result<Self, DeviceError> {
-        let c_address =
-            CString::new(address).map_err(|_| DeviceError::BadAddress(address.to_owned()))?;
+        let c_address = CString::new(address).map_err(|_| DeviceError::BadAddress(address.to_owned()))?;
         // SAFETY: header signature; a valid C string that outlives the call.
         let raw = unsafe { (lib.sym.open)(c_address.as_ptr()) };
         match NonNull::new(raw) {
-            Some(ptr) => Ok(Self {
-                ptr,
-                lib: Arc::clone(lib),
-                address: address.to_owned(),
-            }),
+            Some(ptr) => Ok(Self { ptr, lib: Arc::clone(lib), address: address.to_owned() }),
             None => {
                 // SAFETY: the header documents virtGetErrorCode(NULL) for a failed open.
                 let code = unsafe { (lib.sym.get_error_code)(std::ptr::null_mut()) };
-                Err(DeviceError::Open {
-                    address: address.to_owned(),
-                    code,
-                    message: lib.message(code),
-                })
+                Err(DeviceError::Open { address: address.to_owned(), code, message: lib.message(code) })
             }
         }
     }
@@ -236,12 +209,7 @@ impl Context {
         }
         // SAFETY: header signature; our context is open.
         let code = unsafe { (self.lib.sym.get_error_code)(self.ptr.as_ptr()) };
-        Err(DeviceError::Call {
-            call,
-            device: self.address.clone(),
-            code,
-            message: self.lib.message(code),
-        })
+        Err(DeviceError::Call { call, device: self.address.clone(), code, message: self.lib.message(code) })
     }
 
     fn ctx(&self) -> Ctx {
@@ -312,10 +280,7 @@ impl Context {
     }
 
     pub fn physical_position(&mut self) -> Result<[f64; 7], DeviceError> {
-        self.get_floats(
-            "virtGetPhysicalPosition",
-            self.lib.sym.get_physical_position,
-        )
+        self.get_floats("virtGetPhysicalPosition", self.lib.sym.get_physical_position)
     }
 
     /// vx vy vz wx wy wz.
@@ -325,10 +290,7 @@ impl Context {
 
     /// The first `N` articular positions.
     pub fn articular_position<const N: usize>(&mut self) -> Result<[f64; N], DeviceError> {
-        self.get_floats(
-            "virtGetArticularPosition",
-            self.lib.sym.get_articular_position,
-        )
+        self.get_floats("virtGetArticularPosition", self.lib.sym.get_articular_position)
     }
 
     pub fn set_force(&mut self, wrench: &[f64; 6]) -> Result<(), DeviceError> {

@@ -3,9 +3,7 @@
 
 use std::path::PathBuf;
 
-use crate::{
-    device_loop::LoopConfig, hglove::HGloveConfig, sim::SimConfig, virtuose::VirtuoseConfig,
-};
+use crate::{device_loop::LoopConfig, hglove::HGloveConfig, sim::SimConfig, virtuose::VirtuoseConfig};
 
 /// Which devices drive the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]

@@ -142,11 +142,7 @@ const HIST_BUCKETS: usize = 50_000;
 impl Histogram {
     #[must_use]
     pub fn new() -> Self {
-        Self {
-            buckets: vec![0; HIST_BUCKETS + 1],
-            count: 0,
-            max_us: 0.0,
-        }
+        Self { buckets: vec![0; HIST_BUCKETS + 1], count: 0, max_us: 0.0 }
     }
 
     pub fn record(&mut self, d: Duration) {
@@ -279,10 +275,7 @@ impl DeviceLoop {
         let thread = std::thread::Builder::new()
             .name("haptic-device-loop".into())
             .spawn(move || Runner::new(arm, glove, config, h).run())?;
-        Ok(Self {
-            hub,
-            thread: Some(thread),
-        })
+        Ok(Self { hub, thread: Some(thread) })
     }
 
     #[must_use]
@@ -328,12 +321,7 @@ struct Runner {
 }
 
 impl Runner {
-    fn new(
-        arm: Box<dyn HapticArm>,
-        glove: Option<Box<dyn HapticGlove>>,
-        cfg: LoopConfig,
-        hub: Arc<DeviceHub>,
-    ) -> Self {
+    fn new(arm: Box<dyn HapticArm>, glove: Option<Box<dyn HapticGlove>>, cfg: LoopConfig, hub: Arc<DeviceHub>) -> Self {
         let arm_name = arm.describe();
         Self {
             arm,
@@ -342,10 +330,7 @@ impl Runner {
             hub,
             arm_name,
             last_good_arm: ArmReading::default(),
-            glove_reading: GloveReading {
-                finger_ok: [true; 3],
-                ..GloveReading::default()
-            },
+            glove_reading: GloveReading { finger_ok: [true; 3], ..GloveReading::default() },
             finger_failures: [0; 3],
             finger_lost: [false; 3],
             finger_invalid: [false; 3],
@@ -415,10 +400,7 @@ impl Runner {
                 Some(reason) => {
                     self.count(|s| s.invalid_readings += 1);
                     if !self.arm_bad {
-                        self.hub.emit(
-                            EventKind::InvalidReading,
-                            format!("{}: {reason}", self.arm_name),
-                        );
+                        self.hub.emit(EventKind::InvalidReading, format!("{}: {reason}", self.arm_name));
                     }
                     self.arm_bad = true;
                     false
@@ -470,8 +452,7 @@ impl Runner {
                 Err(e) => {
                     relock(&self.hub.stats).device_errors += 1;
                     self.finger_failures[f] = self.finger_failures[f].saturating_add(1);
-                    if self.finger_failures[f] >= self.cfg.finger_lost_after && !self.finger_lost[f]
-                    {
+                    if self.finger_failures[f] >= self.cfg.finger_lost_after && !self.finger_lost[f] {
                         self.finger_lost[f] = true;
                         self.hub.emit(
                             EventKind::FingerLost(f),
@@ -481,8 +462,7 @@ impl Runner {
                 }
             }
             // A finger is usable when it answered recently with a sane reading.
-            self.glove_reading.finger_ok[f] =
-                self.finger_failures[f] == 0 && !self.finger_invalid[f];
+            self.glove_reading.finger_ok[f] = self.finger_failures[f] == 0 && !self.finger_invalid[f];
         }
     }
 
@@ -522,10 +502,7 @@ impl Runner {
         let estop = arm_ok && self.last_good_arm.emergency_stop;
         if estop != self.estop {
             let (kind, what) = if estop {
-                (
-                    EventKind::EmergencyStop,
-                    "emergency stop pressed: zero force",
-                )
+                (EventKind::EmergencyStop, "emergency stop pressed: zero force")
             } else {
                 (EventKind::EmergencyStopCleared, "emergency stop released")
             };
@@ -562,10 +539,7 @@ impl Runner {
                 }
                 self.hub.emit(
                     EventKind::PowerRestored,
-                    format!(
-                        "fresh setpoints: power {}",
-                        if ok { "restored" } else { "restore FAILED" }
-                    ),
+                    format!("fresh setpoints: power {}", if ok { "restored" } else { "restore FAILED" }),
                 );
             }
             _ => {}
@@ -633,28 +607,15 @@ mod tests {
     use super::*;
     use crate::sim::{ArmFault, SimConfig, simulated_devices};
 
-    fn started() -> (
-        DeviceLoop,
-        mpsc::UnboundedReceiver<DeviceEvent>,
-        crate::sim::SimHandle,
-    ) {
+    fn started() -> (DeviceLoop, mpsc::UnboundedReceiver<DeviceEvent>, crate::sim::SimHandle) {
         let (arm, glove, op) = simulated_devices(SimConfig::default());
         op.set_dead_man(true);
         let (hub, events) = DeviceHub::new();
-        let lp = DeviceLoop::start(
-            Box::new(arm),
-            Some(Box::new(glove)),
-            LoopConfig::default(),
-            hub,
-        )
-        .expect("thread");
+        let lp = DeviceLoop::start(Box::new(arm), Some(Box::new(glove)), LoopConfig::default(), hub).expect("thread");
         (lp, events, op)
     }
 
-    fn wait_for(
-        events: &mut mpsc::UnboundedReceiver<DeviceEvent>,
-        want: impl Fn(&EventKind) -> bool,
-    ) -> DeviceEvent {
+    fn wait_for(events: &mut mpsc::UnboundedReceiver<DeviceEvent>, want: impl Fn(&EventKind) -> bool) -> DeviceEvent {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             match events.try_recv() {
@@ -682,10 +643,7 @@ mod tests {
     fn renders_clamped_setpoints_and_trips_the_watchdog() {
         let (lp, mut events, op) = started();
         let stop = Arc::new(AtomicBool::new(false));
-        let sp = ForceSetpoint {
-            wrench: [30.0, 40.0, 0.0, 0.0, 0.0, 0.5],
-            finger_forces_n: [2.0, 50.0, f64::NAN],
-        };
+        let sp = ForceSetpoint { wrench: [30.0, 40.0, 0.0, 0.0, 0.0, 0.5], finger_forces_n: [2.0, 50.0, f64::NAN] };
         let feed = feeder(Arc::clone(lp.hub()), sp, Arc::clone(&stop));
         wait_for(&mut events, |k| *k == EventKind::PowerRestored);
         std::thread::sleep(Duration::from_millis(100));
@@ -713,10 +671,7 @@ mod tests {
     fn bad_readings_estop_and_lost_fingers_zero_the_force() {
         let (lp, mut events, op) = started();
         let stop = Arc::new(AtomicBool::new(false));
-        let sp = ForceSetpoint {
-            wrench: [3.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            finger_forces_n: [1.0, 1.0, 1.0],
-        };
+        let sp = ForceSetpoint { wrench: [3.0, 0.0, 0.0, 0.0, 0.0, 0.0], finger_forces_n: [1.0, 1.0, 1.0] };
         let feed = feeder(Arc::clone(lp.hub()), sp, Arc::clone(&stop));
         wait_for(&mut events, |k| *k == EventKind::PowerRestored);
         std::thread::sleep(Duration::from_millis(50));

@@ -10,11 +10,7 @@ use std::{
 /// File name of the fake library on this platform (`libvirtuose_fake.so` on Linux).
 #[must_use]
 pub fn file_name() -> String {
-    format!(
-        "{}virtuose_fake{}",
-        std::env::consts::DLL_PREFIX,
-        std::env::consts::DLL_SUFFIX
-    )
+    format!("{}virtuose_fake{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX)
 }
 
 /// The fake library next to the running executable (`target/<profile>/`, or its parent for
@@ -23,11 +19,7 @@ pub fn file_name() -> String {
 pub fn near_executable() -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
     let dir = exe.parent()?;
-    [Some(dir), dir.parent()]
-        .into_iter()
-        .flatten()
-        .map(|d| d.join(file_name()))
-        .find(|p| p.exists())
+    [Some(dir), dir.parent()].into_iter().flatten().map(|d| d.join(file_name())).find(|p| p.exists())
 }
 
 /// Builds the fake library (once per process) and returns its path.
@@ -46,10 +38,7 @@ fn build_uncached() -> Result<PathBuf, String> {
         return if path.exists() {
             Ok(path)
         } else {
-            Err(format!(
-                "VIRTUOSE_FAKE_LIB={} does not exist",
-                path.display()
-            ))
+            Err(format!("VIRTUOSE_FAKE_LIB={} does not exist", path.display()))
         };
     }
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../virtuose-fake/Cargo.toml");
@@ -75,12 +64,7 @@ fn build_uncached() -> Result<PathBuf, String> {
         .arg(&target)
         .env_remove("CARGO_TARGET_DIR")
         .output()
-        .map_err(|e| {
-            format!(
-                "running {} build for the fake library: {e}",
-                cargo.to_string_lossy()
-            )
-        })?;
+        .map_err(|e| format!("running {} build for the fake library: {e}", cargo.to_string_lossy()))?;
     if !output.status.success() {
         return Err(format!(
             "building the fake library ({}) failed:\n{}",
@@ -89,21 +73,13 @@ fn build_uncached() -> Result<PathBuf, String> {
         ));
     }
     let path = target.join("debug").join(file_name());
-    if path.exists() {
-        Ok(path)
-    } else {
-        Err(format!(
-            "the fake library was built but {} is missing",
-            path.display()
-        ))
-    }
+    if path.exists() { Ok(path) } else { Err(format!("the fake library was built but {} is missing", path.display())) }
 }
 
 /// The fake library's own fault-injection and inspection calls (`virtFakeCommand`,
 /// `virtFakeQuery`), which the vendor's library does not have. For tests and benchmarks.
 pub struct FakeControl {
-    command:
-        unsafe extern "C" fn(*mut std::ffi::c_void, *const std::ffi::c_char) -> std::ffi::c_int,
+    command: unsafe extern "C" fn(*mut std::ffi::c_void, *const std::ffi::c_char) -> std::ffi::c_int,
     query: unsafe extern "C" fn(
         *mut std::ffi::c_void,
         *const std::ffi::c_char,
@@ -125,19 +101,12 @@ impl FakeControl {
     /// returns the already loaded image, so contexts are shared).
     pub fn load(path: &Path) -> Result<Self, String> {
         // SAFETY: the fake library of this repository; its initialisers are Rust statics.
-        let lib = unsafe { libloading::Library::new(path) }
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let lib = unsafe { libloading::Library::new(path) }.map_err(|e| format!("{}: {e}", path.display()))?;
         // SAFETY: the fake's exported signatures (see virtuose-fake's exports).
-        let command =
-            *unsafe { lib.get(b"virtFakeCommand") }.map_err(|e| format!("virtFakeCommand: {e}"))?;
+        let command = *unsafe { lib.get(b"virtFakeCommand") }.map_err(|e| format!("virtFakeCommand: {e}"))?;
         // SAFETY: as above.
-        let query =
-            *unsafe { lib.get(b"virtFakeQuery") }.map_err(|e| format!("virtFakeQuery: {e}"))?;
-        Ok(Self {
-            command,
-            query,
-            _lib: lib,
-        })
+        let query = *unsafe { lib.get(b"virtFakeQuery") }.map_err(|e| format!("virtFakeQuery: {e}"))?;
+        Ok(Self { command, query, _lib: lib })
     }
 
     /// Sends a text command to the device `raw` (a [`crate::api::Context::raw`]).
@@ -145,11 +114,7 @@ impl FakeControl {
         let c = std::ffi::CString::new(text).map_err(|e| e.to_string())?;
         // SAFETY: the fake checks the context against its open set before using it.
         let rc = unsafe { (self.command)(raw as *mut std::ffi::c_void, c.as_ptr()) };
-        if rc == 0 {
-            Ok(())
-        } else {
-            Err(format!("fake command {text:?} failed"))
-        }
+        if rc == 0 { Ok(()) } else { Err(format!("fake command {text:?} failed")) }
     }
 
     /// Reads a named quantity of the device `raw`.
@@ -157,14 +122,7 @@ impl FakeControl {
         let c = std::ffi::CString::new(what).map_err(|e| e.to_string())?;
         let mut buf = [0.0f32; 16];
         // SAFETY: the fake checks the context and writes at most `n` floats.
-        let n = unsafe {
-            (self.query)(
-                raw as *mut std::ffi::c_void,
-                c.as_ptr(),
-                buf.as_mut_ptr(),
-                16,
-            )
-        };
+        let n = unsafe { (self.query)(raw as *mut std::ffi::c_void, c.as_ptr(), buf.as_mut_ptr(), 16) };
         let n = usize::try_from(n).map_err(|_| format!("fake query {what:?} failed"))?;
         Ok(buf.iter().take(n.min(16)).map(|v| f64::from(*v)).collect())
     }

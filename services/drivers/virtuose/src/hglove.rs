@@ -32,11 +32,7 @@ pub struct HGloveConfig {
 impl Default for HGloveConfig {
     fn default() -> Self {
         Self {
-            addresses: [
-                "localhost#53211".into(),
-                "localhost#53212".into(),
-                "localhost#53213".into(),
-            ],
+            addresses: ["localhost#53211".into(), "localhost#53212".into(), "localhost#53213".into()],
             command_type: 7,
             time_step_s: 0.002,
             axes: 3,
@@ -57,10 +53,7 @@ pub struct HGlove {
 impl HGlove {
     /// Opens the three finger devices, powered, with zero force.
     pub fn open(lib: &Arc<VirtuoseLibrary>, config: &HGloveConfig) -> Result<Self, DeviceError> {
-        if config.axes < ANGLES_PER_FINGER
-            || config.axes > 16
-            || config.actuated_axis >= config.axes
-        {
+        if config.axes < ANGLES_PER_FINGER || config.axes > 16 || config.actuated_axis >= config.axes {
             return Err(DeviceError::Config(format!(
                 "glove: {} axes with actuated axis {} (need 3..=16 axes and the actuated one among them)",
                 config.axes, config.actuated_axis
@@ -75,12 +68,7 @@ impl HGlove {
             ctx.set_power_on(true)?;
             fingers.push(ctx);
         }
-        Ok(Self {
-            fingers,
-            axes: config.axes,
-            actuated_axis: config.actuated_axis,
-            force_sign: config.force_sign,
-        })
+        Ok(Self { fingers, axes: config.axes, actuated_axis: config.actuated_axis, force_sign: config.force_sign })
     }
 
     /// The finger devices (thumb, index, middle).
@@ -90,26 +78,19 @@ impl HGlove {
     }
 
     fn finger(&mut self, finger: usize) -> Result<&mut Context, DeviceError> {
-        self.fingers
-            .get_mut(finger)
-            .ok_or_else(|| DeviceError::Config(format!("no glove finger {finger}")))
+        self.fingers.get_mut(finger).ok_or_else(|| DeviceError::Config(format!("no glove finger {finger}")))
     }
 }
 
 impl HapticGlove for HGlove {
     fn describe(&self) -> String {
-        let names: Vec<String> = self
-            .fingers
-            .iter()
-            .zip(GLOVE_FINGERS)
-            .map(|(c, n)| format!("{n} at {}", c.address()))
-            .collect();
+        let names: Vec<String> =
+            self.fingers.iter().zip(GLOVE_FINGERS).map(|(c, n)| format!("{n} at {}", c.address())).collect();
         format!("HGlove ({})", names.join(", "))
     }
 
     fn read_finger(&mut self, finger: usize) -> Result<[f64; ANGLES_PER_FINGER], DeviceError> {
-        self.finger(finger)?
-            .articular_position::<ANGLES_PER_FINGER>()
+        self.finger(finger)?.articular_position::<ANGLES_PER_FINGER>()
     }
 
     fn write_finger_force(&mut self, finger: usize, force_n: f64) -> Result<(), DeviceError> {

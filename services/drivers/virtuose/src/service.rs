@@ -5,8 +5,7 @@
 use std::{sync::Arc, time::Duration};
 
 use teleop_bus::{
-    Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys,
-    service::ServiceError,
+    Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, service::ServiceError,
 };
 use teleop_msgs::v1::{self, HealthState};
 use tracing::{info, warn};
@@ -32,24 +31,19 @@ pub fn open_devices(config: &DevicesConfig) -> Result<(Devices, Option<SimHandle
     match config.device {
         DeviceBackend::Sim => {
             let (arm, glove, handle) = simulated_devices(config.sim.clone());
-            let glove: Option<Box<dyn HapticGlove>> = if config.glove {
-                Some(Box::new(glove))
-            } else {
-                None
-            };
+            let glove: Option<Box<dyn HapticGlove>> = if config.glove { Some(Box::new(glove)) } else { None };
             Ok(((Box::new(arm), glove), Some(handle)))
         }
         DeviceBackend::Virtuose => {
             let path = config.library.as_ref().ok_or_else(|| {
-                DeviceError::Config("device = \"virtuose\" needs `library`, the path of the VirtuoseAPI shared library".into())
+                DeviceError::Config(
+                    "device = \"virtuose\" needs `library`, the path of the VirtuoseAPI shared library".into(),
+                )
             })?;
             let lib = VirtuoseLibrary::load(path)?;
             let arm = VirtuoseArm::open(&lib, &config.virtuose)?;
-            let glove: Option<Box<dyn HapticGlove>> = if config.glove {
-                Some(Box::new(HGlove::open(&lib, &config.hglove)?))
-            } else {
-                None
-            };
+            let glove: Option<Box<dyn HapticGlove>> =
+                if config.glove { Some(Box::new(HGlove::open(&lib, &config.hglove)?)) } else { None };
             Ok(((Box::new(arm), glove), None))
         }
     }
@@ -59,10 +53,7 @@ pub fn open_devices(config: &DevicesConfig) -> Result<(Devices, Option<SimHandle
 pub struct DevicesService {
     config: DevicesConfig,
     prepared: Option<Devices>,
-    hub: Option<(
-        Arc<DeviceHub>,
-        tokio::sync::mpsc::UnboundedReceiver<DeviceEvent>,
-    )>,
+    hub: Option<(Arc<DeviceHub>, tokio::sync::mpsc::UnboundedReceiver<DeviceEvent>)>,
 }
 
 impl std::fmt::Debug for DevicesService {
@@ -75,45 +66,21 @@ impl DevicesService {
     /// Devices opened from `config` when the service runs.
     #[must_use]
     pub fn new(config: DevicesConfig) -> Self {
-        Self {
-            config,
-            prepared: None,
-            hub: None,
-        }
+        Self { config, prepared: None, hub: None }
     }
 
     /// Simulated devices, and the handle that holds them (whatever `config.device` says).
     #[must_use]
     pub fn simulated(config: DevicesConfig) -> (Self, SimHandle) {
-        let (arm, glove, handle): (SimArm, SimGlove, SimHandle) =
-            simulated_devices(config.sim.clone());
-        let glove: Option<Box<dyn HapticGlove>> = if config.glove {
-            Some(Box::new(glove))
-        } else {
-            None
-        };
-        (
-            Self {
-                config,
-                prepared: Some((Box::new(arm), glove)),
-                hub: None,
-            },
-            handle,
-        )
+        let (arm, glove, handle): (SimArm, SimGlove, SimHandle) = simulated_devices(config.sim.clone());
+        let glove: Option<Box<dyn HapticGlove>> = if config.glove { Some(Box::new(glove)) } else { None };
+        (Self { config, prepared: Some((Box::new(arm), glove)), hub: None }, handle)
     }
 
     /// Devices opened by the caller (e.g. the fake library in a test).
     #[must_use]
-    pub fn with_devices(
-        config: DevicesConfig,
-        arm: Box<dyn HapticArm>,
-        glove: Option<Box<dyn HapticGlove>>,
-    ) -> Self {
-        Self {
-            config,
-            prepared: Some((arm, glove)),
-            hub: None,
-        }
+    pub fn with_devices(config: DevicesConfig, arm: Box<dyn HapticArm>, glove: Option<Box<dyn HapticGlove>>) -> Self {
+        Self { config, prepared: Some((arm, glove)), hub: None }
     }
 
     /// The hub the loop will use, for in-process observers (statistics, benchmarks).
@@ -127,14 +94,8 @@ impl DevicesService {
             Some(d) => d,
             None => open_devices(&self.config)?.0,
         };
-        let description = format!(
-            "{}{}",
-            arm.describe(),
-            glove
-                .as_ref()
-                .map(|g| format!(" + {}", g.describe()))
-                .unwrap_or_default()
-        );
+        let description =
+            format!("{}{}", arm.describe(), glove.as_ref().map(|g| format!(" + {}", g.describe())).unwrap_or_default());
         let (hub, mut events) = self.hub.take().unwrap_or_else(DeviceHub::new);
         let _presence = bus.declare_presence(SERVICE).await?;
         let state_pub = bus.publisher(&keys::HAPTIC_DEVICE_STATE, SERVICE).await?;
@@ -151,12 +112,7 @@ impl DevicesService {
                 },
             )
             .await?;
-        let device_loop = DeviceLoop::start(
-            arm,
-            glove,
-            self.config.device_loop.clone(),
-            Arc::clone(&hub),
-        )?;
+        let device_loop = DeviceLoop::start(arm, glove, self.config.device_loop.clone(), Arc::clone(&hub))?;
         info!("devices running: {description}");
 
         let every = u64::from(self.config.state_every.max(1));
@@ -216,11 +172,7 @@ impl DevicesService {
 
 async fn publish_event(publisher: &Publisher<v1::HapticEvent>, event: &DeviceEvent) {
     warn!("{}", event.detail);
-    let mut msg = v1::HapticEvent {
-        header: None,
-        kind: event_kind(event.kind) as i32,
-        detail: event.detail.clone(),
-    };
+    let mut msg = v1::HapticEvent { header: None, kind: event_kind(event.kind) as i32, detail: event.detail.clone() };
     if let Err(e) = publisher.put(&mut msg).await {
         warn!("haptic event not sent: {e}");
     }
@@ -250,11 +202,7 @@ pub fn setpoint_from(cmd: &v1::HapticForceCommand) -> Option<ForceSetpoint> {
         3 => sp.finger_forces_n.copy_from_slice(&cmd.finger_forces_n),
         _ => return None,
     }
-    let finite = sp
-        .wrench
-        .iter()
-        .chain(&sp.finger_forces_n)
-        .all(|v| v.is_finite());
+    let finite = sp.wrench.iter().chain(&sp.finger_forces_n).all(|v| v.is_finite());
     finite.then_some(sp)
 }
 
@@ -274,32 +222,15 @@ fn event_kind(kind: EventKind) -> v1::HapticEventKind {
 
 fn pose(p: &[f64; 7]) -> v1::Pose {
     v1::Pose {
-        position_m: Some(v1::Vector3 {
-            x: p[0],
-            y: p[1],
-            z: p[2],
-        }),
-        orientation: Some(v1::Quaternion {
-            x: p[3],
-            y: p[4],
-            z: p[5],
-            w: p[6],
-        }),
+        position_m: Some(v1::Vector3 { x: p[0], y: p[1], z: p[2] }),
+        orientation: Some(v1::Quaternion { x: p[3], y: p[4], z: p[5], w: p[6] }),
     }
 }
 
 fn wrench(w: &[f64; 6]) -> v1::Wrench {
     v1::Wrench {
-        force_n: Some(v1::Vector3 {
-            x: w[0],
-            y: w[1],
-            z: w[2],
-        }),
-        torque_nm: Some(v1::Vector3 {
-            x: w[3],
-            y: w[4],
-            z: w[5],
-        }),
+        force_n: Some(v1::Vector3 { x: w[0], y: w[1], z: w[2] }),
+        torque_nm: Some(v1::Vector3 { x: w[3], y: w[4], z: w[5] }),
     }
 }
 
@@ -309,33 +240,19 @@ pub fn state_message(s: &DeviceSnapshot) -> v1::HapticDeviceState {
     let (status, detail) = match s.status {
         Status::Starting => (v1::DeviceStatus::Unspecified, "starting"),
         Status::Ok => (v1::DeviceStatus::Ok, ""),
-        Status::PoweredOff if s.watchdog_tripped => (
-            v1::DeviceStatus::PoweredOff,
-            "watchdog: no fresh force setpoint",
-        ),
+        Status::PoweredOff if s.watchdog_tripped => (v1::DeviceStatus::PoweredOff, "watchdog: no fresh force setpoint"),
         Status::PoweredOff => (v1::DeviceStatus::PoweredOff, "powered off"),
         Status::EmergencyStop => (v1::DeviceStatus::EmergencyStop, "emergency stop"),
         Status::Fault => (v1::DeviceStatus::Fault, "invalid reading or device error"),
     };
     let v = &s.arm.velocity;
     v1::HapticDeviceState {
-        header: Some(v1::Header {
-            valid_ns: s.stamp_ns,
-            ..Default::default()
-        }),
+        header: Some(v1::Header { valid_ns: s.stamp_ns, ..Default::default() }),
         pose: Some(pose(&s.arm.pose)),
         physical_pose: Some(pose(&s.arm.physical_pose)),
         velocity: Some(v1::Twist {
-            linear_m_s: Some(v1::Vector3 {
-                x: v[0],
-                y: v[1],
-                z: v[2],
-            }),
-            angular_rad_s: Some(v1::Vector3 {
-                x: v[3],
-                y: v[4],
-                z: v[5],
-            }),
+            linear_m_s: Some(v1::Vector3 { x: v[0], y: v[1], z: v[2] }),
+            angular_rad_s: Some(v1::Vector3 { x: v[3], y: v[4], z: v[5] }),
         }),
         dead_man: s.arm.dead_man,
         emergency_stop: s.arm.emergency_stop,
@@ -348,11 +265,7 @@ pub fn state_message(s: &DeviceSnapshot) -> v1::HapticDeviceState {
         },
         status: status as i32,
         detail: detail.into(),
-        glove_fingers_ok: if s.glove_present {
-            s.glove.finger_ok.to_vec()
-        } else {
-            Vec::new()
-        },
+        glove_fingers_ok: if s.glove_present { s.glove.finger_ok.to_vec() } else { Vec::new() },
         rendered_finger_forces_n: s.rendered.finger_forces_n.to_vec(),
         rendered_wrench: Some(wrench(&s.rendered.wrench)),
     }
@@ -382,14 +295,8 @@ mod tests {
 
     #[test]
     fn virtuose_backend_needs_a_library() {
-        let cfg = DevicesConfig {
-            device: DeviceBackend::Virtuose,
-            ..DevicesConfig::default()
-        };
-        let err = open_devices(&cfg)
-            .err()
-            .expect("no library configured")
-            .to_string();
+        let cfg = DevicesConfig { device: DeviceBackend::Virtuose, ..DevicesConfig::default() };
+        let err = open_devices(&cfg).err().expect("no library configured").to_string();
         assert!(err.contains("library"), "{err}");
     }
 }

@@ -152,18 +152,14 @@ impl World {
 
     fn step(&mut self) {
         let now = Instant::now();
-        let elapsed = now
-            .duration_since(self.last_step)
-            .as_secs_f64()
-            .min(MAX_CATCH_UP_S);
+        let elapsed = now.duration_since(self.last_step).as_secs_f64().min(MAX_CATCH_UP_S);
         let steps = (elapsed / SUBSTEP_S).floor() as u32;
         if steps == 0 {
             return;
         }
         self.last_step = now;
-        let timed_out = self
-            .last_setpoint
-            .is_none_or(|t| now.duration_since(t).as_secs_f64() > self.cfg.controller_timeout_s);
+        let timed_out =
+            self.last_setpoint.is_none_or(|t| now.duration_since(t).as_secs_f64() > self.cfg.controller_timeout_s);
         if timed_out {
             self.applied = [0.0; 6];
         }
@@ -186,8 +182,8 @@ impl World {
             } else {
                 Vector3::zeros()
             };
-            let grip = (hand - self.position) * self.cfg.grip_stiffness_n_m
-                - self.velocity * self.cfg.grip_damping_n_s_m;
+            let grip =
+                (hand - self.position) * self.cfg.grip_stiffness_n_m - self.velocity * self.cfg.grip_damping_n_s_m;
             self.velocity += (grip + rendered) / self.cfg.handle_mass_kg * SUBSTEP_S;
             self.position += self.velocity * SUBSTEP_S;
             for i in 0..3 {
@@ -200,20 +196,11 @@ impl World {
             let [lo, hi] = self.cfg.finger_angle_range_rad;
             for f in 0..3 {
                 // The force acts on the finger pitch: it pushes the finger open.
-                let force = if glove_active {
-                    self.finger_force[f]
-                } else {
-                    0.0
-                };
+                let force = if glove_active { self.finger_force[f] } else { 0.0 };
                 for j in 0..ANGLES_PER_FINGER {
-                    let yield_rad = if j == 1 {
-                        force / self.cfg.finger_stiffness_n_rad
-                    } else {
-                        0.0
-                    };
+                    let yield_rad = if j == 1 { force / self.cfg.finger_stiffness_n_rad } else { 0.0 };
                     let eq = self.finger_target[f][j] - yield_rad;
-                    self.finger[f][j] =
-                        (self.finger[f][j] + alpha * (eq - self.finger[f][j])).clamp(lo, hi);
+                    self.finger[f][j] = (self.finger[f][j] + alpha * (eq - self.finger[f][j])).clamp(lo, hi);
                 }
             }
         }
@@ -221,8 +208,7 @@ impl World {
 
     fn arm_reading(&mut self) -> ArmReading {
         let mut physical = Isometry3::from_parts(self.position.into(), self.hand.rotation);
-        let noise =
-            Vector3::new(self.gauss(), self.gauss(), self.gauss()) * self.cfg.position_noise_m;
+        let noise = Vector3::new(self.gauss(), self.gauss(), self.gauss()) * self.cfg.position_noise_m;
         physical.translation.vector += noise;
         let mut pose = isometry_to_pose(&physical);
         match self.arm_fault {
@@ -233,14 +219,7 @@ impl World {
         ArmReading {
             pose,
             physical_pose: pose,
-            velocity: [
-                self.velocity.x,
-                self.velocity.y,
-                self.velocity.z,
-                0.0,
-                0.0,
-                0.0,
-            ],
+            velocity: [self.velocity.x, self.velocity.y, self.velocity.z, 0.0, 0.0, 0.0],
             dead_man: self.dead_man,
             emergency_stop: self.emergency_stop,
             buttons: self.buttons,
@@ -363,15 +342,7 @@ pub struct SimGlove {
 #[must_use]
 pub fn simulated_devices(config: SimConfig) -> (SimArm, SimGlove, SimHandle) {
     let world = Arc::new(Mutex::new(World::new(config)));
-    (
-        SimArm {
-            world: Arc::clone(&world),
-        },
-        SimGlove {
-            world: Arc::clone(&world),
-        },
-        SimHandle { world },
-    )
+    (SimArm { world: Arc::clone(&world) }, SimGlove { world: Arc::clone(&world) }, SimHandle { world })
 }
 
 fn lock(world: &Mutex<World>) -> MutexGuard<'_, World> {
@@ -452,11 +423,7 @@ impl HapticGlove for SimGlove {
         }
         w.step();
         let lim = w.cfg.finger_force_saturation_n;
-        w.finger_force[finger] = if force_n.is_finite() {
-            force_n.clamp(-lim, lim)
-        } else {
-            0.0
-        };
+        w.finger_force[finger] = if force_n.is_finite() { force_n.clamp(-lim, lim) } else { 0.0 };
         w.finger_written[finger] = Some(Instant::now());
         Ok(())
     }
@@ -483,10 +450,7 @@ mod tests {
 
     #[test]
     fn handle_follows_hand_and_force_saturates() {
-        let (mut arm, _glove, op) = simulated_devices(SimConfig {
-            position_noise_m: 0.0,
-            ..SimConfig::default()
-        });
+        let (mut arm, _glove, op) = simulated_devices(SimConfig { position_noise_m: 0.0, ..SimConfig::default() });
         arm.set_power(true).expect("power");
         op.set_hand_pose(&Isometry3::translation(0.05, 0.0, 0.0));
         // Read as the device loop does (the model catches up at most 0.1 s per call).
@@ -496,26 +460,19 @@ mod tests {
             r = arm.read().expect("reads");
         }
         assert!((r.pose[0] - 0.05).abs() < 2e-3, "{:?}", r.pose);
-        arm.write_wrench(&[50.0, 0.0, 0.0, 0.0, 0.0, 3.0])
-            .expect("writes");
+        arm.write_wrench(&[50.0, 0.0, 0.0, 0.0, 0.0, 3.0]).expect("writes");
         let s = op.snapshot();
-        assert!(
-            (s.rendered_wrench[0] - 10.0).abs() < 1e-9 && (s.rendered_wrench[5] - 1.0).abs() < 1e-9
-        );
+        assert!((s.rendered_wrench[0] - 10.0).abs() < 1e-9 && (s.rendered_wrench[5] - 1.0).abs() < 1e-9);
         op.set_emergency_stop(true);
         assert_eq!(op.snapshot().rendered_wrench, [0.0; 6]);
     }
 
     #[test]
     fn controller_timeout_zeroes_force() {
-        let cfg = SimConfig {
-            controller_timeout_s: 0.02,
-            ..SimConfig::default()
-        };
+        let cfg = SimConfig { controller_timeout_s: 0.02, ..SimConfig::default() };
         let (mut arm, _glove, op) = simulated_devices(cfg);
         arm.set_power(true).expect("power");
-        arm.write_wrench(&[2.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-            .expect("writes");
+        arm.write_wrench(&[2.0, 0.0, 0.0, 0.0, 0.0, 0.0]).expect("writes");
         assert!(op.snapshot().rendered_wrench[0] > 1.9);
         std::thread::sleep(Duration::from_millis(60));
         assert_eq!(op.snapshot().rendered_wrench[0], 0.0);

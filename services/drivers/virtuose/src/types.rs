@@ -70,10 +70,7 @@ pub struct ForceSetpoint {
 }
 
 impl ForceSetpoint {
-    pub const ZERO: Self = Self {
-        wrench: [0.0; 6],
-        finger_forces_n: [0.0; 3],
-    };
+    pub const ZERO: Self = Self { wrench: [0.0; 6], finger_forces_n: [0.0; 3] };
 }
 
 /// Limits that every reading is checked against before anything uses it.
@@ -118,9 +115,7 @@ impl ReadingLimits {
                     self.max_position_m
                 ));
             }
-            let qn =
-                (pose[3] * pose[3] + pose[4] * pose[4] + pose[5] * pose[5] + pose[6] * pose[6])
-                    .sqrt();
+            let qn = (pose[3] * pose[3] + pose[4] * pose[4] + pose[5] * pose[5] + pose[6] * pose[6]).sqrt();
             if (qn - 1.0).abs() > self.quaternion_norm_tolerance {
                 return Some(format!("{name} quaternion norm {qn:.3} is not 1"));
             }
@@ -131,16 +126,10 @@ impl ReadingLimits {
         let lin = Vector3::new(r.velocity[0], r.velocity[1], r.velocity[2]).norm();
         let ang = Vector3::new(r.velocity[3], r.velocity[4], r.velocity[5]).norm();
         if lin > self.max_linear_speed_m_s {
-            return Some(format!(
-                "linear speed {lin:.2} m/s exceeds {} m/s",
-                self.max_linear_speed_m_s
-            ));
+            return Some(format!("linear speed {lin:.2} m/s exceeds {} m/s", self.max_linear_speed_m_s));
         }
         if ang > self.max_angular_speed_rad_s {
-            return Some(format!(
-                "angular speed {ang:.2} rad/s exceeds {} rad/s",
-                self.max_angular_speed_rad_s
-            ));
+            return Some(format!("angular speed {ang:.2} rad/s exceeds {} rad/s", self.max_angular_speed_rad_s));
         }
         None
     }
@@ -152,10 +141,7 @@ impl ReadingLimits {
             return Some(format!("angles are not finite: {angles:?}"));
         }
         if angles.iter().any(|a| a.abs() > self.max_glove_angle_rad) {
-            return Some(format!(
-                "angles {angles:?} exceed ±{} rad",
-                self.max_glove_angle_rad
-            ));
+            return Some(format!("angles {angles:?} exceed ±{} rad", self.max_glove_angle_rad));
         }
         None
     }

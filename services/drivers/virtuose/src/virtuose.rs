@@ -60,10 +60,7 @@ impl VirtuoseArm {
     /// Opens and configures the device, powered on, with zero force.
     pub fn open(lib: &Arc<VirtuoseLibrary>, config: &VirtuoseConfig) -> Result<Self, DeviceError> {
         if config.buttons.len() > 32 {
-            return Err(DeviceError::Config(format!(
-                "{} buttons configured; at most 32",
-                config.buttons.len()
-            )));
+            return Err(DeviceError::Config(format!("{} buttons configured; at most 32", config.buttons.len())));
         }
         let mut ctx = Context::open(lib, &config.address)?;
         ctx.set_indexing_mode(config.indexing_mode)?;
@@ -71,16 +68,10 @@ impl VirtuoseArm {
         ctx.set_speed_factor(config.speed_factor as f32)?;
         ctx.set_time_step(config.time_step_s as f32)?;
         ctx.set_command_type(config.command_type_impedance)?;
-        ctx.saturate_torque(
-            config.force_saturation_n as f32,
-            config.torque_saturation_nm as f32,
-        )?;
+        ctx.saturate_torque(config.force_saturation_n as f32, config.torque_saturation_nm as f32)?;
         ctx.set_force(&[0.0; 6])?;
         ctx.set_power_on(true)?;
-        Ok(Self {
-            ctx,
-            buttons: config.buttons.clone(),
-        })
+        Ok(Self { ctx, buttons: config.buttons.clone() })
     }
 
     #[must_use]
@@ -107,15 +98,7 @@ impl HapticArm for VirtuoseArm {
             }
         }
         let powered = self.ctx.power_on()?;
-        Ok(ArmReading {
-            pose,
-            physical_pose,
-            velocity,
-            dead_man,
-            emergency_stop,
-            buttons,
-            powered,
-        })
+        Ok(ArmReading { pose, physical_pose, velocity, dead_man, emergency_stop, buttons, powered })
     }
 
     fn write_wrench(&mut self, wrench: &[f64; 6]) -> Result<(), DeviceError> {

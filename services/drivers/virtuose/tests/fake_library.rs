@@ -25,10 +25,7 @@ fn fake() -> PathBuf {
     fake_lib::build().unwrap_or_else(|e| panic!("the fake library could not be built: {e}"))
 }
 
-fn wait_for(
-    events: &mut UnboundedReceiver<DeviceEvent>,
-    want: impl Fn(&EventKind) -> bool,
-) -> DeviceEvent {
+fn wait_for(events: &mut UnboundedReceiver<DeviceEvent>, want: impl Fn(&EventKind) -> bool) -> DeviceEvent {
     let deadline = Instant::now() + Duration::from_secs(15);
     loop {
         match events.try_recv() {
@@ -50,11 +47,7 @@ fn wait_until(what: &str, mut f: impl FnMut() -> bool) {
     }
 }
 
-fn feeder(
-    hub: Arc<DeviceHub>,
-    sp: ForceSetpoint,
-    stop: Arc<AtomicBool>,
-) -> std::thread::JoinHandle<()> {
+fn feeder(hub: Arc<DeviceHub>, sp: ForceSetpoint, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
         while !stop.load(Ordering::Relaxed) {
             hub.set_setpoint(sp);
@@ -64,10 +57,7 @@ fn feeder(
 }
 
 fn unique(port: u16, extra: &str) -> VirtuoseConfig {
-    VirtuoseConfig {
-        address: format!("localhost#{port}{extra}"),
-        ..VirtuoseConfig::default()
-    }
+    VirtuoseConfig { address: format!("localhost#{port}{extra}"), ..VirtuoseConfig::default() }
 }
 
 fn glove_config(base: u16) -> HGloveConfig {
@@ -95,38 +85,21 @@ fn opens_in_impedance_mode_renders_forces_and_the_watchdog_powers_off() {
     assert_eq!(ctl.query(arm_ctx, "command_type").expect("q"), vec![3.0]);
     assert_eq!(ctl.query(arm_ctx, "indexing_mode").expect("q"), vec![2.0]);
     assert!((ctl.query(arm_ctx, "time_step").expect("q")[0] - 0.001).abs() < 1e-9);
-    assert_eq!(
-        ctl.query(arm_ctx, "saturation").expect("q"),
-        vec![10.0, 1.0]
-    );
-    assert_eq!(
-        ctl.query(finger_ctx[0], "command_type").expect("q"),
-        vec![7.0]
-    );
+    assert_eq!(ctl.query(arm_ctx, "saturation").expect("q"), vec![10.0, 1.0]);
+    assert_eq!(ctl.query(finger_ctx[0], "command_type").expect("q"), vec![7.0]);
 
     let (hub, mut events) = DeviceHub::new();
-    let lp = DeviceLoop::start(
-        Box::new(arm),
-        Some(Box::new(glove)),
-        LoopConfig::default(),
-        Arc::clone(&hub),
-    )
-    .expect("loop");
+    let lp =
+        DeviceLoop::start(Box::new(arm), Some(Box::new(glove)), LoopConfig::default(), Arc::clone(&hub)).expect("loop");
     let stop = Arc::new(AtomicBool::new(false));
-    let sp = ForceSetpoint {
-        wrench: [1.5, -2.0, 0.5, 0.1, 0.0, -0.2],
-        finger_forces_n: [1.0, 2.0, 3.0],
-    };
+    let sp = ForceSetpoint { wrench: [1.5, -2.0, 0.5, 0.1, 0.0, -0.2], finger_forces_n: [1.0, 2.0, 3.0] };
     let feed = feeder(Arc::clone(&hub), sp, Arc::clone(&stop));
     wait_for(&mut events, |k| *k == EventKind::PowerRestored);
 
     // The forces reach the device.
     wait_until("the wrench reaches the device", || {
         let applied = ctl.query(arm_ctx, "applied_force").expect("q");
-        applied
-            .iter()
-            .zip(sp.wrench)
-            .all(|(a, w)| (a - w).abs() < 1e-5)
+        applied.iter().zip(sp.wrench).all(|(a, w)| (a - w).abs() < 1e-5)
     });
     for (f, ctx) in finger_ctx.iter().enumerate() {
         wait_until("finger forces reach the glove", || {
@@ -145,10 +118,7 @@ fn opens_in_impedance_mode_renders_forces_and_the_watchdog_powers_off() {
     assert!(e.detail.contains("30 ms"), "{}", e.detail);
     assert!(stopped_at.elapsed() < Duration::from_secs(5));
     assert_eq!(ctl.query(arm_ctx, "power").expect("q"), vec![0.0]);
-    assert_eq!(
-        ctl.query(arm_ctx, "applied_force").expect("q"),
-        vec![0.0; 6]
-    );
+    assert_eq!(ctl.query(arm_ctx, "applied_force").expect("q"), vec![0.0; 6]);
     for ctx in &finger_ctx {
         assert_eq!(ctl.query(*ctx, "power").expect("q"), vec![0.0]);
     }
@@ -172,20 +142,8 @@ fn an_incompatible_library_names_the_missing_symbol() {
     let path = Path::new("libc.so.6");
     let err = VirtuoseLibrary::load(path).expect_err("libc is not VirtuoseAPI");
     let msg = err.to_string();
-    assert!(
-        matches!(
-            err,
-            DeviceError::MissingSymbol {
-                symbol: "virtOpen",
-                ..
-            }
-        ),
-        "{msg}"
-    );
-    assert!(
-        msg.contains("libc.so.6") && msg.contains("virtOpen") && msg.contains("virtSetForce"),
-        "{msg}"
-    );
+    assert!(matches!(err, DeviceError::MissingSymbol { symbol: "virtOpen", .. }), "{msg}");
+    assert!(msg.contains("libc.so.6") && msg.contains("virtOpen") && msg.contains("virtSetForce"), "{msg}");
 }
 
 #[test]
@@ -194,10 +152,7 @@ fn a_failed_open_reports_the_library_error() {
     let err = VirtuoseArm::open(&lib, &unique(53300, "?fail=open")).expect_err("fails");
     let msg = err.to_string();
     assert!(matches!(err, DeviceError::Open { code: 2, .. }), "{msg}");
-    assert!(
-        msg.contains("53300") && msg.contains("communication failure"),
-        "{msg}"
-    );
+    assert!(msg.contains("53300") && msg.contains("communication failure"), "{msg}");
 }
 
 #[test]
@@ -210,24 +165,14 @@ fn bad_readings_emergency_stop_and_a_silent_finger_zero_the_force() {
     let arm_ctx = arm.context().raw();
     let finger_ctx: Vec<usize> = glove.contexts().iter().map(|c| c.raw()).collect();
     let (hub, mut events) = DeviceHub::new();
-    let lp = DeviceLoop::start(
-        Box::new(arm),
-        Some(Box::new(glove)),
-        LoopConfig::default(),
-        Arc::clone(&hub),
-    )
-    .expect("loop");
+    let lp =
+        DeviceLoop::start(Box::new(arm), Some(Box::new(glove)), LoopConfig::default(), Arc::clone(&hub)).expect("loop");
     let stop = Arc::new(AtomicBool::new(false));
-    let sp = ForceSetpoint {
-        wrench: [2.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        finger_forces_n: [1.0, 1.0, 1.0],
-    };
+    let sp = ForceSetpoint { wrench: [2.0, 0.0, 0.0, 0.0, 0.0, 0.0], finger_forces_n: [1.0, 1.0, 1.0] };
     let feed = feeder(Arc::clone(&hub), sp, Arc::clone(&stop));
     wait_for(&mut events, |k| *k == EventKind::PowerRestored);
     let ctl_ref = &ctl;
-    let force_is = |want: f64| {
-        move || (ctl_ref.query(arm_ctx, "applied_force").expect("q")[0] - want).abs() < 1e-6
-    };
+    let force_is = |want: f64| move || (ctl_ref.query(arm_ctx, "applied_force").expect("q")[0] - want).abs() < 1e-6;
     wait_until("force rendered", force_is(2.0));
 
     // NaN from the library.
@@ -251,22 +196,15 @@ fn bad_readings_emergency_stop_and_a_silent_finger_zero_the_force() {
     ctl.command(arm_ctx, "estop 1").expect("cmd");
     wait_for(&mut events, |k| *k == EventKind::EmergencyStop);
     wait_until("zero force on e-stop", force_is(0.0));
-    wait_until("status e-stop", || {
-        hub.latest().status == Status::EmergencyStop
-    });
+    wait_until("status e-stop", || hub.latest().status == Status::EmergencyStop);
     ctl.command(arm_ctx, "estop 0").expect("cmd");
     wait_for(&mut events, |k| *k == EventKind::EmergencyStopCleared);
     wait_until("force back", force_is(2.0));
 
     // The middle finger stops answering, then answers again.
-    ctl.command(finger_ctx[2], "fault unresponsive")
-        .expect("cmd");
+    ctl.command(finger_ctx[2], "fault unresponsive").expect("cmd");
     let e = wait_for(&mut events, |k| *k == EventKind::FingerLost(2));
-    assert!(
-        e.detail.contains("middle") && e.detail.contains("virtGetArticularPosition"),
-        "{}",
-        e.detail
-    );
+    assert!(e.detail.contains("middle") && e.detail.contains("virtGetArticularPosition"), "{}", e.detail);
     wait_until("finger reported lost", || {
         !hub.latest().glove.finger_ok[2] && hub.latest().rendered.finger_forces_n[2] == 0.0
     });
@@ -277,9 +215,5 @@ fn bad_readings_emergency_stop_and_a_silent_finger_zero_the_force() {
     stop.store(true, Ordering::Relaxed);
     feed.join().expect("feeder");
     lp.stop();
-    assert_eq!(
-        ctl.query(arm_ctx, "power").ok(),
-        None,
-        "closed on stop: the context is gone"
-    );
+    assert_eq!(ctl.query(arm_ctx, "power").ok(), None, "closed on stop: the context is gone");
 }

@@ -127,17 +127,11 @@ impl Default for IkConfig {
             position_tolerance_m: 1e-3,
             orientation_tolerance_rad: 0.01,
             max_joint_step_rad: 0.05,
-            self_collision: Some(Clearance {
-                margin_m: 0.005,
-                activation_m: 0.03,
-            }),
+            self_collision: Some(Clearance { margin_m: 0.005, activation_m: 0.03 }),
             // The fingers work close to the table: a shorter reach for its barrier.
             table: Some(TableConfig {
                 plane: TablePlane::horizontal(0.0),
-                clearance: Clearance {
-                    margin_m: 0.005,
-                    activation_m: 0.02,
-                },
+                clearance: Clearance { margin_m: 0.005, activation_m: 0.02 },
             }),
             joint_limit_activation_rad: 0.1,
             warm_iterations: 10,
@@ -171,28 +165,14 @@ pub enum IkError {
     InvalidJoints(#[from] crate::error::KinematicsError),
     #[error("no warm solve before reset(): the solver has no previous solution")]
     NotInitialized,
-    #[error(
-        "target unreachable: best solution is {position_error_m:.4} m and {orientation_error_rad:.4} rad away"
-    )]
-    Unreachable {
-        position_error_m: f64,
-        orientation_error_rad: f64,
-    },
+    #[error("target unreachable: best solution is {position_error_m:.4} m and {orientation_error_rad:.4} rad away")]
+    Unreachable { position_error_m: f64, orientation_error_rad: f64 },
     #[error(
         "target would collide ({obstacle:?}, clearance {clearance_m:.4} m): best solution is {position_error_m:.4} m and {orientation_error_rad:.4} rad away"
     )]
-    WouldCollide {
-        obstacle: Obstacle,
-        clearance_m: f64,
-        position_error_m: f64,
-        orientation_error_rad: f64,
-    },
+    WouldCollide { obstacle: Obstacle, clearance_m: f64, position_error_m: f64, orientation_error_rad: f64 },
     #[error("solution would move joint {joint} by {step_rad:.4} rad (bound {limit_rad} rad)")]
-    WouldJump {
-        joint: usize,
-        step_rad: f64,
-        limit_rad: f64,
-    },
+    WouldJump { joint: usize, step_rad: f64, limit_rad: f64 },
 }
 
 /// An accepted solution.
@@ -216,17 +196,12 @@ pub struct IkSolution {
 
 /// A validated target pose from raw numbers (e.g. straight from the wire): finite position,
 /// finite quaternion (x, y, z, w) of usable norm, normalised.
-pub fn target_from_raw(
-    position_m: [f64; 3],
-    quaternion_xyzw: [f64; 4],
-) -> Result<Isometry3<f64>, IkError> {
+pub fn target_from_raw(position_m: [f64; 3], quaternion_xyzw: [f64; 4]) -> Result<Isometry3<f64>, IkError> {
     if position_m.iter().any(|v| !v.is_finite()) {
         return Err(IkError::NonFiniteTarget { what: "position" });
     }
     if quaternion_xyzw.iter().any(|v| !v.is_finite()) {
-        return Err(IkError::NonFiniteTarget {
-            what: "orientation",
-        });
+        return Err(IkError::NonFiniteTarget { what: "orientation" });
     }
     let [x, y, z, w] = quaternion_xyzw;
     let q = Quaternion::new(w, x, y, z);
@@ -234,10 +209,7 @@ pub fn target_from_raw(
     if norm < 1e-6 {
         return Err(IkError::InvalidQuaternion { norm });
     }
-    Ok(Isometry3::from_parts(
-        Translation3::from(Vector3::from(position_m)),
-        UnitQuaternion::from_quaternion(q),
-    ))
+    Ok(Isometry3::from_parts(Translation3::from(Vector3::from(position_m)), UnitQuaternion::from_quaternion(q)))
 }
 
 /// Checks a target given as an isometry (whose quaternion may have been built unchecked).
@@ -247,9 +219,7 @@ pub(crate) fn check_target(target: &Isometry3<f64>) -> Result<(), IkError> {
     }
     let q = target.rotation.quaternion();
     if q.coords.iter().any(|v| !v.is_finite()) {
-        return Err(IkError::NonFiniteTarget {
-            what: "orientation",
-        });
+        return Err(IkError::NonFiniteTarget { what: "orientation" });
     }
     let norm = q.norm();
     if (norm - 1.0).abs() > 1e-6 {
@@ -268,14 +238,8 @@ pub struct ArmIk {
 impl ArmIk {
     /// Builds the solver for `config`. Fails if a joint or the frame is unknown, or if the
     /// six joints are not all on the path from the root to the target frame.
-    pub fn new(
-        model: Arc<Model>,
-        collision: Arc<CollisionModel>,
-        config: IkConfig,
-    ) -> Result<Self, IkError> {
-        Ok(Self {
-            solver: Solver::new(model, collision, config)?,
-        })
+    pub fn new(model: Arc<Model>, collision: Arc<CollisionModel>, config: IkConfig) -> Result<Self, IkError> {
+        Ok(Self { solver: Solver::new(model, collision, config)? })
     }
 
     #[must_use]
@@ -320,11 +284,7 @@ impl ArmIk {
 
     /// Solve without history from `seed`, with random restarts if needed. Leaves the
     /// history untouched: call [`ArmIk::reset`] once the arm is there.
-    pub fn solve_cold(
-        &mut self,
-        target: &Isometry3<f64>,
-        seed: &[f64; ARM_DOF],
-    ) -> Result<IkSolution, IkError> {
+    pub fn solve_cold(&mut self, target: &Isometry3<f64>, seed: &[f64; ARM_DOF]) -> Result<IkSolution, IkError> {
         check_target(target)?;
         self.solver.solve_cold(target, seed)
     }

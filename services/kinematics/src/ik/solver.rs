@@ -106,11 +106,7 @@ fn barrier(d: f64, activation: f64, weight: f64) -> (f64, f64, f64) {
     let eps = activation * EPS_FRACTION;
     let at = |d: f64| {
         let r = d / activation;
-        (
-            weight * (r - 1.0 - r.ln()),
-            weight * (1.0 / activation - 1.0 / d),
-            weight / (d * d),
-        )
+        (weight * (r - 1.0 - r.ln()), weight * (1.0 / activation - 1.0 / d), weight / (d * d))
     };
     if d > eps {
         at(d)
@@ -124,11 +120,7 @@ fn barrier(d: f64, activation: f64, weight: f64) -> (f64, f64, f64) {
 /// Rotation vector of a unit quaternion (the shorter way round).
 #[inline]
 fn log_so3(q: &UnitQuaternion<f64>) -> Vector3<f64> {
-    let (w, v) = if q.w < 0.0 {
-        (-q.w, -q.imag())
-    } else {
-        (q.w, q.imag())
-    };
+    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
     let s = v.norm();
     if s < 1e-12 {
         return v * 2.0;
@@ -154,13 +146,7 @@ fn left_jacobian_inverse(phi: &Vector3<f64>) -> Matrix3<f64> {
 impl Chain {
     /// Evaluates poses, Jacobian and barriers at `x`; `world` is scratch, one segment per
     /// capsule.
-    fn evaluate(
-        &self,
-        config: &IkConfig,
-        x: &V6,
-        world: &mut [(Point3<f64>, Point3<f64>)],
-        out: &mut Eval,
-    ) {
+    fn evaluate(&self, config: &IkConfig, x: &V6, world: &mut [(Point3<f64>, Point3<f64>)], out: &mut Eval) {
         let w = &config.weights;
         out.x = *x;
         let mut bodies = [Isometry3::identity(); BODIES];
@@ -211,11 +197,7 @@ impl Chain {
         // Self-collision.
         out.self_min_m = f64::INFINITY;
         out.self_pair = None;
-        if let Some(Clearance {
-            margin_m,
-            activation_m,
-        }) = config.self_collision
-        {
+        if let Some(Clearance { margin_m, activation_m }) = config.self_collision {
             let reach = margin_m + activation_m;
             for (i, pair) in self.pairs.iter().enumerate() {
                 let (ca, cb) = (&self.capsules[pair.a], &self.capsules[pair.b]);
@@ -239,11 +221,7 @@ impl Chain {
                 if d >= activation_m {
                     continue;
                 }
-                let n = if dist > 1e-12 {
-                    delta / dist
-                } else {
-                    fallback_normal(&(a1 - a0), &(b1 - b0))
-                };
+                let n = if dist > 1e-12 { delta / dist } else { fallback_normal(&(a1 - a0), &(b1 - b0)) };
                 let mut gd = V6::zeros();
                 for k in cb.body..ca.body {
                     gd[k] = n.dot(&out.axes[k].cross(&(pa.coords - out.origins[k])));
@@ -260,10 +238,7 @@ impl Chain {
         out.table_capsule = None;
         if let Some(table) = config.table {
             let plane = &table.plane;
-            let Clearance {
-                margin_m,
-                activation_m,
-            } = table.clearance;
+            let Clearance { margin_m, activation_m } = table.clearance;
             for &ci in &self.table_capsules {
                 let c = &self.capsules[ci];
                 let (p0, p1) = world[ci];
@@ -280,9 +255,7 @@ impl Chain {
                 }
                 let mut gd = V6::zeros();
                 for k in 0..c.body {
-                    gd[k] = plane
-                        .normal
-                        .dot(&out.axes[k].cross(&(low.coords - out.origins[k])));
+                    gd[k] = plane.normal.dot(&out.axes[k].cross(&(low.coords - out.origins[k])));
                 }
                 let (v, g, h) = barrier(d, activation_m, w.table);
                 out.barrier += v;
@@ -295,12 +268,8 @@ impl Chain {
 
 /// Whether `e` keeps the configured margins (capsule pairs and table).
 fn feasible(config: &IkConfig, e: &Eval) -> bool {
-    config
-        .self_collision
-        .is_none_or(|c| e.self_min_m >= c.margin_m)
-        && config
-            .table
-            .is_none_or(|t| e.table_min_m >= t.clearance.margin_m)
+    config.self_collision.is_none_or(|c| e.self_min_m >= c.margin_m)
+        && config.table.is_none_or(|t| e.table_min_m >= t.clearance.margin_m)
 }
 
 /// What the joint-space regularisation pulls towards.
@@ -322,36 +291,24 @@ struct Objective {
     orientation_error_rad: f64,
 }
 
-fn objective(
-    config: &IkConfig,
-    e: &Eval,
-    target: &Isometry3<f64>,
-    smoothing: &Smoothing,
-) -> Objective {
+fn objective(config: &IkConfig, e: &Eval, target: &Isometry3<f64>, smoothing: &Smoothing) -> Objective {
     let w = &config.weights;
     let ep = e.target.translation.vector - target.translation.vector;
     let eo = log_so3(&(e.target.rotation * target.rotation.inverse()));
     let jl = left_jacobian_inverse(&eo);
     let mut jr = M6::zeros();
-    jr.fixed_view_mut::<3, 6>(0, 0)
-        .copy_from(&(e.jac.fixed_view::<3, 6>(0, 0) * w.position));
-    jr.fixed_view_mut::<3, 6>(3, 0)
-        .copy_from(&(jl * e.jac.fixed_view::<3, 6>(3, 0) * w.orientation));
+    jr.fixed_view_mut::<3, 6>(0, 0).copy_from(&(e.jac.fixed_view::<3, 6>(0, 0) * w.position));
+    jr.fixed_view_mut::<3, 6>(3, 0).copy_from(&(jl * e.jac.fixed_view::<3, 6>(3, 0) * w.orientation));
     let mut r = V6::zeros();
     r.fixed_view_mut::<3, 1>(0, 0).copy_from(&(ep * w.position));
-    r.fixed_view_mut::<3, 1>(3, 0)
-        .copy_from(&(eo * w.orientation));
+    r.fixed_view_mut::<3, 1>(3, 0).copy_from(&(eo * w.orientation));
     let mut value = 0.5 * r.norm_squared() + e.barrier;
     let mut grad = jr.tr_mul(&r) + e.grad;
     let mut hess = jr.tr_mul(&jr) + e.hess;
     let x = &e.x;
     match smoothing {
         Smoothing::History([h1, h2, h3]) => {
-            let (wv, wa, wj) = (
-                w.velocity * w.velocity,
-                w.acceleration * w.acceleration,
-                w.jerk * w.jerk,
-            );
+            let (wv, wa, wj) = (w.velocity * w.velocity, w.acceleration * w.acceleration, w.jerk * w.jerk);
             let v = x - h1;
             let a = x - h1 * 2.0 + h2;
             let j = x - h1 * 3.0 + h2 * 3.0 - h3;
@@ -372,13 +329,7 @@ fn objective(
             }
         }
     }
-    Objective {
-        value,
-        grad,
-        hess,
-        position_error_m: ep.norm(),
-        orientation_error_rad: eo.norm(),
-    }
+    Objective { value, grad, hess, position_error_m: ep.norm(), orientation_error_rad: eo.norm() }
 }
 
 #[derive(Debug, Clone)]
@@ -442,11 +393,7 @@ struct Run {
 }
 
 impl Solver {
-    pub(crate) fn new(
-        model: Arc<Model>,
-        collision: Arc<CollisionModel>,
-        config: IkConfig,
-    ) -> Result<Self, IkError> {
+    pub(crate) fn new(model: Arc<Model>, collision: Arc<CollisionModel>, config: IkConfig) -> Result<Self, IkError> {
         let setup = |m: String| IkError::Setup(m);
         if collision.dof() != model.dof() {
             return Err(setup("collision model was built for another model".into()));
@@ -455,15 +402,8 @@ impl Solver {
         for (slot, name) in dofs.iter_mut().zip(&config.joints) {
             *slot = model.dof_index(name).map_err(|e| setup(e.to_string()))?;
         }
-        let target_link = model
-            .frame(&config.target_frame)
-            .map_err(|e| setup(e.to_string()))?;
-        let on_path: Vec<usize> = model
-            .dof_path(target_link)
-            .iter()
-            .copied()
-            .filter(|d| dofs.contains(d))
-            .collect();
+        let target_link = model.frame(&config.target_frame).map_err(|e| setup(e.to_string()))?;
+        let on_path: Vec<usize> = model.dof_path(target_link).iter().copied().filter(|d| dofs.contains(d)).collect();
         if on_path != dofs {
             return Err(setup(format!(
                 "joints {:?} are not all on the path from '{}' to '{}', in order",
@@ -475,27 +415,16 @@ impl Solver {
         let positive = |v: f64| v.is_finite() && v > 0.0;
         let checks = [
             ("position_tolerance_m", config.position_tolerance_m),
-            (
-                "orientation_tolerance_rad",
-                config.orientation_tolerance_rad,
-            ),
+            ("orientation_tolerance_rad", config.orientation_tolerance_rad),
             ("max_joint_step_rad", config.max_joint_step_rad),
-            (
-                "joint_limit_activation_rad",
-                config.joint_limit_activation_rad,
-            ),
+            ("joint_limit_activation_rad", config.joint_limit_activation_rad),
         ];
         if let Some((name, v)) = checks.iter().find(|(_, v)| !positive(*v)) {
             return Err(setup(format!("{name} must be positive and finite, is {v}")));
         }
-        for c in [config.self_collision, config.table.map(|t| t.clearance)]
-            .into_iter()
-            .flatten()
-        {
+        for c in [config.self_collision, config.table.map(|t| t.clearance)].into_iter().flatten() {
             if !(c.margin_m.is_finite() && c.margin_m >= 0.0 && positive(c.activation_m)) {
-                return Err(setup(format!(
-                    "clearance {c:?}: margin must be ≥ 0, activation > 0"
-                )));
+                return Err(setup(format!("clearance {c:?}: margin must be ≥ 0, activation > 0")));
             }
         }
 
@@ -504,14 +433,9 @@ impl Solver {
         for (k, &d) in dofs.iter().enumerate() {
             let j = model.dof_joint(d);
             if j.kind == JointKind::Prismatic {
-                return Err(setup(format!(
-                    "joint '{}' is prismatic; the arm IK expects revolute joints",
-                    j.name
-                )));
+                return Err(setup(format!("joint '{}' is prismatic; the arm IK expects revolute joints", j.name)));
             }
-            let (lo, hi) = j
-                .limits
-                .map_or((f64::NEG_INFINITY, f64::INFINITY), |l| (l.lower, l.upper));
+            let (lo, hi) = j.limits.map_or((f64::NEG_INFINITY, f64::INFINITY), |l| (l.lower, l.upper));
             lower[k] = lo;
             upper[k] = hi;
         }
@@ -519,10 +443,7 @@ impl Solver {
         // Which body carries each capsule: one past the deepest IK joint above its link.
         let body_of = |link: LinkId| {
             let path = model.dof_path(link);
-            (0..ARM_DOF)
-                .rev()
-                .find(|&k| path.contains(&dofs[k]))
-                .map_or(0, |k| k + 1)
+            (0..ARM_DOF).rev().find(|&k| path.contains(&dofs[k])).map_or(0, |k| k + 1)
         };
         let all = collision.capsules();
         let mut used: Vec<Option<usize>> = vec![None; all.len()];
@@ -576,11 +497,7 @@ impl Solver {
         let frozen = model.reference_configuration();
         let poses = model.new_poses();
         let rng = SplitMix64::new(config.seed);
-        let free_config = IkConfig {
-            self_collision: None,
-            table: None,
-            ..config.clone()
-        };
+        let free_config = IkConfig { self_collision: None, table: None, ..config.clone() };
         let mut solver = Self {
             model,
             collision,
@@ -662,13 +579,11 @@ impl Solver {
     fn check_arm(&self, q: &[f64; ARM_DOF]) -> Result<V6, IkError> {
         if let Some(k) = q.iter().position(|v| !v.is_finite()) {
             let name = self.model.dof_joint(self.dofs[k]).name.clone();
-            return Err(IkError::InvalidJoints(
-                crate::error::KinematicsError::NonFiniteJoint {
-                    index: self.dofs[k],
-                    name,
-                    value: q[k],
-                },
-            ));
+            return Err(IkError::InvalidJoints(crate::error::KinematicsError::NonFiniteJoint {
+                index: self.dofs[k],
+                name,
+                value: q[k],
+            }));
         }
         Ok(V6::from_column_slice(q))
     }
@@ -677,8 +592,7 @@ impl Solver {
         let x = self.check_arm(q)?;
         self.history = Some([x; 3]);
         let mut e = Eval::empty();
-        self.chain
-            .evaluate(&self.config, &x, &mut self.world, &mut e);
+        self.chain.evaluate(&self.config, &x, &mut self.world, &mut e);
         self.cache = Some(e);
         Ok(())
     }
@@ -686,30 +600,15 @@ impl Solver {
     pub(crate) fn target_pose(&mut self, q: &[f64; ARM_DOF]) -> Result<Isometry3<f64>, IkError> {
         let x = self.check_arm(q)?;
         let mut e = Eval::empty();
-        self.chain
-            .evaluate(&self.config, &x, &mut self.world, &mut e);
+        self.chain.evaluate(&self.config, &x, &mut self.world, &mut e);
         Ok(e.target)
     }
 
     /// Levenberg–Marquardt from `self.cur` (already evaluated).
-    fn run(
-        &mut self,
-        target: &Isometry3<f64>,
-        smoothing: &Smoothing,
-        limits: RunLimits,
-        obstacles: bool,
-    ) -> Run {
+    fn run(&mut self, target: &Isometry3<f64>, smoothing: &Smoothing, limits: RunLimits, obstacles: bool) -> Run {
         const STEP_TOLERANCE_RAD: f64 = 1e-7;
-        let RunLimits {
-            max_iterations,
-            max_step,
-            lambda0,
-        } = limits;
-        let config = if obstacles {
-            &self.config
-        } else {
-            &self.free_config
-        };
+        let RunLimits { max_iterations, max_step, lambda0 } = limits;
+        let config = if obstacles { &self.config } else { &self.free_config };
         let mut obj = objective(config, &self.cur, target, smoothing);
         let mut lambda = lambda0;
         let mut evaluations = 0;
@@ -739,8 +638,7 @@ impl Solver {
             for k in 0..ARM_DOF {
                 x[k] = x[k].clamp(self.chain.lower[k] + 1e-9, self.chain.upper[k] - 1e-9);
             }
-            self.chain
-                .evaluate(config, &x, &mut self.world, &mut self.trial);
+            self.chain.evaluate(config, &x, &mut self.world, &mut self.trial);
             evaluations += 1;
             let trial = objective(config, &self.trial, target, smoothing);
             // Interior-point safeguard: from a configuration that keeps every clearance, never
@@ -761,11 +659,7 @@ impl Solver {
                 }
             }
         }
-        Run {
-            objective: obj,
-            evaluations,
-            iterations,
-        }
+        Run { objective: obj, evaluations, iterations }
     }
 
     /// Turns the state after a run into a solution, a failure, or "blocked": the target was
@@ -776,39 +670,19 @@ impl Solver {
         let cfg = &self.config;
         let table_clearance = cfg.table.map(|t| t.clearance);
         let violated = |min: f64, c: Option<Clearance>| c.is_some_and(|c| min < c.margin_m - 1e-9);
-        let near = |min: f64, c: Option<Clearance>| {
-            c.is_some_and(|c| min < c.margin_m + 0.5 * c.activation_m)
-        };
+        let near = |min: f64, c: Option<Clearance>| c.is_some_and(|c| min < c.margin_m + 0.5 * c.activation_m);
         let collide = |prefer_self: bool| {
             let self_hit = e.self_pair.map(|i| {
                 let p = self.chain.pairs[i];
                 (
-                    Obstacle::SelfCollision {
-                        a: self.chain.capsules[p.a].link,
-                        b: self.chain.capsules[p.b].link,
-                    },
+                    Obstacle::SelfCollision { a: self.chain.capsules[p.a].link, b: self.chain.capsules[p.b].link },
                     e.self_min_m,
                 )
             });
-            let table_hit = e.table_capsule.map(|i| {
-                (
-                    Obstacle::Table {
-                        link: self.chain.capsules[i].link,
-                    },
-                    e.table_min_m,
-                )
-            });
-            let (obstacle, clearance_m) = if prefer_self {
-                self_hit.or(table_hit)
-            } else {
-                table_hit.or(self_hit)
-            }
-            .unwrap_or((
-                Obstacle::Table {
-                    link: self.target_link,
-                },
-                f64::INFINITY,
-            ));
+            let table_hit =
+                e.table_capsule.map(|i| (Obstacle::Table { link: self.chain.capsules[i].link }, e.table_min_m));
+            let (obstacle, clearance_m) = if prefer_self { self_hit.or(table_hit) } else { table_hit.or(self_hit) }
+                .unwrap_or((Obstacle::Table { link: self.target_link }, f64::INFINITY));
             IkError::WouldCollide {
                 obstacle,
                 clearance_m,
@@ -822,34 +696,24 @@ impl Solver {
         if violated(e.table_min_m, table_clearance) {
             return Outcome::Fail(collide(false));
         }
-        if o.position_error_m > cfg.position_tolerance_m
-            || o.orientation_error_rad > cfg.orientation_tolerance_rad
-        {
+        if o.position_error_m > cfg.position_tolerance_m || o.orientation_error_rad > cfg.orientation_tolerance_rad {
             let unreachable = IkError::Unreachable {
                 position_error_m: o.position_error_m,
                 orientation_error_rad: o.orientation_error_rad,
             };
             let self_near = near(e.self_min_m, cfg.self_collision);
             if self_near || near(e.table_min_m, table_clearance) {
-                return Outcome::Blocked {
-                    collide: collide(self_near),
-                    unreachable,
-                };
+                return Outcome::Blocked { collide: collide(self_near), unreachable };
             }
             return Outcome::Fail(unreachable);
         }
         let mut max_step_rad = 0.0;
         if let Some(prev) = previous {
             let d = e.x - prev;
-            let (joint, step) = d.iter().enumerate().fold((0, 0.0f64), |acc, (k, v)| {
-                if v.abs() > acc.1 { (k, v.abs()) } else { acc }
-            });
+            let (joint, step) =
+                d.iter().enumerate().fold((0, 0.0f64), |acc, (k, v)| if v.abs() > acc.1 { (k, v.abs()) } else { acc });
             if step > cfg.max_joint_step_rad {
-                return Outcome::Fail(IkError::WouldJump {
-                    joint,
-                    step_rad: step,
-                    limit_rad: cfg.max_joint_step_rad,
-                });
+                return Outcome::Fail(IkError::WouldJump { joint, step_rad: step, limit_rad: cfg.max_joint_step_rad });
             }
             max_step_rad = step;
         }
@@ -876,8 +740,7 @@ impl Solver {
         collide: IkError,
         unreachable: IkError,
     ) -> IkError {
-        self.chain
-            .evaluate(&self.free_config, start, &mut self.world, &mut self.cur);
+        self.chain.evaluate(&self.free_config, start, &mut self.world, &mut self.cur);
         let run = self.run(target, smoothing, limits, false);
         let o = run.objective;
         if o.position_error_m <= self.config.position_tolerance_m
@@ -895,33 +758,20 @@ impl Solver {
         match &self.cache {
             Some(c) => self.cur.clone_from(c),
             None => {
-                self.chain
-                    .evaluate(&self.config, &history[0], &mut self.world, &mut self.cur);
+                self.chain.evaluate(&self.config, &history[0], &mut self.world, &mut self.cur);
                 extra = 1;
             }
         }
         let smoothing = Smoothing::History(history);
-        let limits = RunLimits {
-            max_iterations: self.config.warm_iterations,
-            max_step: 0.2,
-            lambda0: 1e-4,
-        };
+        let limits = RunLimits { max_iterations: self.config.warm_iterations, max_step: 0.2, lambda0: 1e-4 };
         let mut run = self.run(target, &smoothing, limits, true);
         run.evaluations += extra;
         let result = match self.classify(&run, Some(&history[0])) {
             Outcome::Ok(solution) => Ok(solution),
             Outcome::Fail(e) => Err(e),
-            Outcome::Blocked {
-                collide,
-                unreachable,
-            } => Err(self.explain_blocked(
-                &history[0],
-                target,
-                &smoothing,
-                limits,
-                collide,
-                unreachable,
-            )),
+            Outcome::Blocked { collide, unreachable } => {
+                Err(self.explain_blocked(&history[0], target, &smoothing, limits, collide, unreachable))
+            }
         };
         if result.is_ok() {
             self.history = Some([self.cur.x, history[0], history[1]]);
@@ -930,11 +780,7 @@ impl Solver {
         result
     }
 
-    pub(crate) fn solve_cold(
-        &mut self,
-        target: &Isometry3<f64>,
-        seed: &[f64; ARM_DOF],
-    ) -> Result<IkSolution, IkError> {
+    pub(crate) fn solve_cold(&mut self, target: &Isometry3<f64>, seed: &[f64; ARM_DOF]) -> Result<IkSolution, IkError> {
         let seed = self.check_arm(seed)?;
         const EXTRA_ATTEMPTS_FOR_PRECISION: usize = 4;
         let mut best: Option<Failure> = None;
@@ -958,15 +804,10 @@ impl Solver {
                 }
                 s
             };
-            self.chain
-                .evaluate(&self.config, &start, &mut self.world, &mut self.cur);
+            self.chain.evaluate(&self.config, &start, &mut self.world, &mut self.cur);
             evaluations += 1;
             let smoothing = Smoothing::Towards(start);
-            let limits = RunLimits {
-                max_iterations: self.config.cold_iterations,
-                max_step: 0.5,
-                lambda0: 1e-2,
-            };
+            let limits = RunLimits { max_iterations: self.config.cold_iterations, max_step: 0.5, lambda0: 1e-2 };
             let mut run = self.run(target, &smoothing, limits, true);
             evaluations += run.evaluations;
             run.evaluations = evaluations;
@@ -974,10 +815,8 @@ impl Solver {
                 Outcome::Ok(solution) => {
                     // Within tolerance but not converged (pressed against an obstacle or a
                     // singularity on this branch): a few more starts may find a clean branch.
-                    let precise = solution.position_error_m
-                        <= 0.1 * self.config.position_tolerance_m
-                        && solution.orientation_error_rad
-                            <= 0.1 * self.config.orientation_tolerance_rad;
+                    let precise = solution.position_error_m <= 0.1 * self.config.position_tolerance_m
+                        && solution.orientation_error_rad <= 0.1 * self.config.orientation_tolerance_rad;
                     if precise {
                         return Ok(solution);
                     }
@@ -993,17 +832,10 @@ impl Solver {
                     retries_left -= 1;
                     continue;
                 }
-                Outcome::Fail(e) => Failure {
-                    error: e,
-                    blocked: None,
-                },
-                Outcome::Blocked {
-                    collide,
-                    unreachable,
-                } => Failure {
-                    error: unreachable,
-                    blocked: Some((collide, start, smoothing, limits)),
-                },
+                Outcome::Fail(e) => Failure { error: e, blocked: None },
+                Outcome::Blocked { collide, unreachable } => {
+                    Failure { error: unreachable, blocked: Some((collide, start, smoothing, limits)) }
+                }
             };
             let err = run.objective.position_error_m + 0.1 * run.objective.orientation_error_rad;
             if err < best_error {
@@ -1016,18 +848,11 @@ impl Solver {
             return Ok(solution);
         }
         Err(match best {
-            None => IkError::Unreachable {
-                position_error_m: f64::INFINITY,
-                orientation_error_rad: f64::INFINITY,
-            },
-            Some(Failure {
-                error,
-                blocked: None,
-            }) => error,
-            Some(Failure {
-                error,
-                blocked: Some((collide, start, smoothing, limits)),
-            }) => self.explain_blocked(&start, target, &smoothing, limits, collide, error),
+            None => IkError::Unreachable { position_error_m: f64::INFINITY, orientation_error_rad: f64::INFINITY },
+            Some(Failure { error, blocked: None }) => error,
+            Some(Failure { error, blocked: Some((collide, start, smoothing, limits)) }) => {
+                self.explain_blocked(&start, target, &smoothing, limits, collide, error)
+            }
         })
     }
 }
@@ -1074,11 +899,7 @@ mod tests {
             for (c, seg) in s.chain.capsules.iter().zip(&s.world) {
                 let original = &s.collision.capsules()[c.source];
                 let (a, b) = original.world_segment(poses.get(original.link));
-                assert!(
-                    (a - seg.0).norm() < 1e-12 && (b - seg.1).norm() < 1e-12,
-                    "{:?}",
-                    model.link(c.link).name
-                );
+                assert!((a - seg.0).norm() < 1e-12 && (b - seg.1).norm() < 1e-12, "{:?}", model.link(c.link).name);
             }
             let mut jac = model.new_jacobian();
             model.jacobian(&poses, target, &mut jac).expect("jacobian");
@@ -1123,36 +944,21 @@ mod tests {
                     - objective(&s.config, &em, &target, &smoothing).value)
                     / (2.0 * h);
                 let tol = 1e-4 * (1.0 + fd.abs().max(o.grad[k].abs()));
-                assert!(
-                    (fd - o.grad[k]).abs() < tol,
-                    "joint {k}: analytic {} vs numeric {fd} at {x:?}",
-                    o.grad[k]
-                );
+                assert!((fd - o.grad[k]).abs() < tol, "joint {k}: analytic {} vs numeric {fd} at {x:?}", o.grad[k]);
             }
         }
-        assert!(
-            checked_barrier > 20,
-            "too few configurations near an obstacle ({checked_barrier})"
-        );
+        assert!(checked_barrier > 20, "too few configurations near an obstacle ({checked_barrier})");
     }
 
     #[test]
     fn rotation_log_and_its_jacobian() {
         let mut rng = SplitMix64::new(13);
         for _ in 0..1000 {
-            let phi = Vector3::new(
-                rng.range(-1.5, 1.5),
-                rng.range(-1.5, 1.5),
-                rng.range(-1.5, 1.5),
-            );
+            let phi = Vector3::new(rng.range(-1.5, 1.5), rng.range(-1.5, 1.5), rng.range(-1.5, 1.5));
             let q = UnitQuaternion::from_scaled_axis(phi);
             assert!((log_so3(&q) - phi).norm() < 1e-12);
             // d log(exp(ω dt) R)/dt = J_l⁻¹(φ) ω
-            let omega = Vector3::new(
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-            );
+            let omega = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
             let dt = 1e-7;
             let fd = (log_so3(&(UnitQuaternion::from_scaled_axis(omega * dt) * q))
                 - log_so3(&(UnitQuaternion::from_scaled_axis(-omega * dt) * q)))
@@ -1173,10 +979,7 @@ mod tests {
             last = v;
             let e = 1e-9;
             let fd = (barrier(d + e, act, w).0 - barrier(d - e, act, w).0) / (2.0 * e);
-            assert!(
-                (fd - g).abs() < 1e-4 * (1.0 + g.abs()),
-                "d {d}: {fd} vs {g}"
-            );
+            assert!((fd - g).abs() < 1e-4 * (1.0 + g.abs()), "d {d}: {fd} vs {g}");
         }
         // Continued below the threshold: finite and still pushing out.
         let (v, g, _) = barrier(-0.01, act, w);

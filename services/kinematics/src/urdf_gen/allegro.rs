@@ -38,12 +38,7 @@ struct Finger {
     masses_kg: [f64; 4],
 }
 
-const FINGER_LIMITS: [(f64, f64); 4] = [
-    (-0.47, 0.47),
-    (-0.196, 1.61),
-    (-0.174, 1.709),
-    (-0.227, 1.618),
-];
+const FINGER_LIMITS: [(f64, f64); 4] = [(-0.47, 0.47), (-0.196, 1.61), (-0.174, 1.709), (-0.227, 1.618)];
 const FINGER_LENGTHS_M: [f64; 4] = [0.0164, 0.054, 0.0384, 0.0267];
 const FINGER_MASSES_KG: [f64; 4] = [0.0119, 0.065, 0.0355, 0.0264];
 const SPLAY_RAD: f64 = 0.087_266_462_599_716_48; // 5°
@@ -72,17 +67,9 @@ fn fingers() -> [Finger; 4] {
             masses_kg: FINGER_MASSES_KG,
         },
         Finger {
-            base: (
-                [-0.0182, 0.019333, -0.045987],
-                [0.0, -1.65806278, -1.5707963259],
-            ),
+            base: ([-0.0182, 0.019333, -0.045987], [0.0, -1.65806278, -1.5707963259]),
             base_axis: [-1.0, 0.0, 0.0],
-            limits: [
-                (0.263, 1.396),
-                (-0.105, 1.163),
-                (-0.189, 1.644),
-                (-0.162, 1.719),
-            ],
+            limits: [(0.263, 1.396), (-0.105, 1.163), (-0.189, 1.644), (-0.162, 1.719)],
             // Thumb joint 0 -> 1 is an offset, not a length along z: see below.
             lengths_m: [0.0, 0.0177, 0.0514, 0.0423],
             masses_kg: [0.0176, 0.0119, 0.038, 0.0556],
@@ -120,81 +107,36 @@ pub(super) fn add(spec: &mut RobotSpec, taxels: Option<&TaxelLayout>) {
     let fingers = fingers();
     let finger_mass: f64 = fingers.iter().flat_map(|f| f.masses_kg).sum();
     spec.link(LinkSpec::frame("hand_root"));
-    spec.joint(JointSpec::fixed(
-        "hand_root-palm",
-        "hand_root",
-        "palm",
-        [0.0, 0.0, PALM_HEIGHT_M],
-        [0.0; 3],
-    ));
+    spec.joint(JointSpec::fixed("hand_root-palm", "hand_root", "palm", [0.0, 0.0, PALM_HEIGHT_M], [0.0; 3]));
     spec.link(LinkSpec::body(
         "palm",
         HAND_MASS_KG - finger_mass,
-        vec![Geom::new(
-            [-0.0093, 0.0, -0.0475],
-            [0.0; 3],
-            Prim::Box {
-                size_m: [0.0408, 0.113, 0.095],
-            },
-        )],
+        vec![Geom::new([-0.0093, 0.0, -0.0475], [0.0; 3], Prim::Box { size_m: [0.0408, 0.113, 0.095] })],
         "black",
     ));
-    spec.joint(JointSpec::fixed(
-        "palm-hand_tcp",
-        "palm",
-        "hand_tcp",
-        [0.0111, 0.0, -0.0475],
-        [0.0; 3],
-    ));
+    spec.joint(JointSpec::fixed("palm-hand_tcp", "palm", "hand_tcp", [0.0111, 0.0, -0.0475], [0.0; 3]));
     spec.link(LinkSpec::frame("hand_tcp"));
 
     for (f, (name, finger)) in crate::urdf_gen::FINGERS.iter().zip(&fingers).enumerate() {
         let link = |j: usize| format!("{name}_link_{j}");
         let is_thumb = f == 3;
         for j in 0..4 {
-            let parent = if j == 0 {
-                "palm".to_string()
-            } else {
-                link(j - 1)
-            };
+            let parent = if j == 0 { "palm".to_string() } else { link(j - 1) };
             let (xyz, rpy, axis) = if j == 0 {
                 (finger.base.0, finger.base.1, finger.base_axis)
             } else if is_thumb && j == 1 {
                 ([-0.027, 0.005, 0.0399], [0.0; 3], [0.0, 0.0, 1.0])
             } else {
-                (
-                    [0.0, 0.0, finger.lengths_m[j - 1]],
-                    [0.0; 3],
-                    [0.0, 1.0, 0.0],
-                )
+                ([0.0, 0.0, finger.lengths_m[j - 1]], [0.0; 3], [0.0, 1.0, 0.0])
             };
-            spec.joint(revolute(
-                format!("{name}_joint_{j}"),
-                &parent,
-                &link(j),
-                xyz,
-                rpy,
-                axis,
-                finger.limits[j],
-            ));
+            spec.joint(revolute(format!("{name}_joint_{j}"), &parent, &link(j), xyz, rpy, axis, finger.limits[j]));
             let geom = if is_thumb && j == 0 {
-                Geom::new(
-                    [-0.0179, 0.009, 0.0145],
-                    [0.0; 3],
-                    Prim::Box {
-                        size_m: [0.0358, 0.034, 0.0455],
-                    },
-                )
+                Geom::new([-0.0179, 0.009, 0.0145], [0.0; 3], Prim::Box { size_m: [0.0358, 0.034, 0.0455] })
             } else {
                 Geom::capsule_between([0.0; 3], [0.0, 0.0, finger.lengths_m[j]], r)
             };
             let color = if j == 3 { "white" } else { "black" };
-            spec.link(LinkSpec::body(
-                link(j),
-                finger.masses_kg[j],
-                vec![geom],
-                color,
-            ));
+            spec.link(LinkSpec::body(link(j), finger.masses_kg[j], vec![geom], color));
         }
         let tip = format!("{name}_tip");
         spec.joint(JointSpec::fixed(

@@ -31,16 +31,10 @@ impl TaxelLayout {
     const MIN_DISTAL_LENGTH_M: f64 = 0.0267;
 
     /// A layout from its row arcs and column azimuths, checked to lie on the fingertip.
-    pub fn new(
-        name: impl Into<String>,
-        rows_arc_m: Vec<f64>,
-        cols_azimuth_rad: Vec<f64>,
-    ) -> Result<Self, String> {
+    pub fn new(name: impl Into<String>, rows_arc_m: Vec<f64>, cols_azimuth_rad: Vec<f64>) -> Result<Self, String> {
         let name = name.into();
         if rows_arc_m.is_empty() || cols_azimuth_rad.is_empty() {
-            return Err(format!(
-                "taxel layout '{name}': needs at least one row and one column"
-            ));
+            return Err(format!("taxel layout '{name}': needs at least one row and one column"));
         }
         let apex_arc = FINGERTIP_RADIUS_M * std::f64::consts::FRAC_PI_2;
         for &s in &rows_arc_m {
@@ -53,16 +47,10 @@ impl TaxelLayout {
         }
         for &a in &cols_azimuth_rad {
             if !(a.is_finite() && a.abs() <= std::f64::consts::PI) {
-                return Err(format!(
-                    "taxel layout '{name}': azimuth {a} rad outside [-pi, pi]"
-                ));
+                return Err(format!("taxel layout '{name}': azimuth {a} rad outside [-pi, pi]"));
             }
         }
-        Ok(Self {
-            name,
-            rows_arc_m,
-            cols_azimuth_rad,
-        })
+        Ok(Self { name, rows_arc_m, cols_azimuth_rad })
     }
 
     /// The seed system's fingertips: four MLX90393 3-axis Hall chips under the palmar pad,
@@ -71,11 +59,7 @@ impl TaxelLayout {
     #[must_use]
     pub fn mlx90393_2x2() -> Self {
         let d = std::f64::consts::PI / 180.0;
-        Self {
-            name: "mlx90393_2x2".into(),
-            rows_arc_m: vec![0.0075, 0.0],
-            cols_azimuth_rad: vec![-30.0 * d, 30.0 * d],
-        }
+        Self { name: "mlx90393_2x2".into(), rows_arc_m: vec![0.0075, 0.0], cols_azimuth_rad: vec![-30.0 * d, 30.0 * d] }
     }
 
     /// A uSkin-style 4 × 4 patch (XELA uSPa44 layout) wrapped on the palmar side of the tip:
@@ -158,11 +142,7 @@ mod tests {
                 assert!((m.transpose() * m - Matrix3::identity()).norm() < 1e-12);
                 assert!((m.determinant() - 1.0).abs() < 1e-12);
                 // Outward normal: along the offset from the capsule axis (or the tip centre).
-                let radial = if p.z > 0.0 {
-                    p
-                } else {
-                    Vector3::new(p.x, p.y, 0.0)
-                };
+                let radial = if p.z > 0.0 { p } else { Vector3::new(p.x, p.y, 0.0) };
                 assert!((radial.norm() - FINGERTIP_RADIUS_M).abs() < 1e-12);
                 assert!((m.column(2) - radial / radial.norm()).norm() < 1e-12);
             }

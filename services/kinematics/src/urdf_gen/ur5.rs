@@ -48,23 +48,10 @@ pub(super) fn add(spec: &mut RobotSpec) {
     spec.link(LinkSpec::body(
         "base_link",
         4.0,
-        vec![Geom::new(
-            [0.0, 0.0, 0.043],
-            [0.0; 3],
-            Prim::Cylinder {
-                radius_m: 0.076,
-                length_m: 0.086,
-            },
-        )],
+        vec![Geom::new([0.0, 0.0, 0.043], [0.0; 3], Prim::Cylinder { radius_m: 0.076, length_m: 0.086 })],
         "grey",
     ));
-    spec.joint(JointSpec::fixed(
-        "base_link-base_fixed_joint",
-        "base_link",
-        "base",
-        [0.0; 3],
-        [0.0, 0.0, PI],
-    ));
+    spec.joint(JointSpec::fixed("base_link-base_fixed_joint", "base_link", "base", [0.0; 3], [0.0, 0.0, PI]));
     spec.link(LinkSpec::frame("base"));
     spec.joint(revolute(
         "shoulder_pan_joint",
@@ -78,11 +65,7 @@ pub(super) fn add(spec: &mut RobotSpec) {
     spec.link(LinkSpec::body(
         "shoulder_link",
         3.7,
-        vec![Geom::capsule_between(
-            [0.0, 0.0, 0.0],
-            [0.0, 0.06, 0.0],
-            0.06,
-        )],
+        vec![Geom::capsule_between([0.0, 0.0, 0.0], [0.0, 0.06, 0.0], 0.06)],
         "blue",
     ));
     spec.joint(revolute(
@@ -97,11 +80,7 @@ pub(super) fn add(spec: &mut RobotSpec) {
     spec.link(LinkSpec::body(
         "upper_arm_link",
         8.393,
-        vec![Geom::capsule_between(
-            [0.0, 0.0, 0.0],
-            [0.0, 0.0, 0.425],
-            0.06,
-        )],
+        vec![Geom::capsule_between([0.0, 0.0, 0.0], [0.0, 0.0, 0.425], 0.06)],
         "grey",
     ));
     spec.joint(revolute(
@@ -115,11 +94,7 @@ pub(super) fn add(spec: &mut RobotSpec) {
     spec.link(LinkSpec::body(
         "forearm_link",
         2.275,
-        vec![Geom::capsule_between(
-            [0.0, 0.0, 0.0],
-            [0.0, 0.0, 0.39225],
-            0.05,
-        )],
+        vec![Geom::capsule_between([0.0, 0.0, 0.0], [0.0, 0.0, 0.39225], 0.05)],
         "grey",
     ));
     spec.joint(revolute(
@@ -133,11 +108,7 @@ pub(super) fn add(spec: &mut RobotSpec) {
     spec.link(LinkSpec::body(
         "wrist_1_link",
         1.219,
-        vec![Geom::capsule_between(
-            [0.0, 0.0, 0.0],
-            [0.0, 0.05, 0.0],
-            0.045,
-        )],
+        vec![Geom::capsule_between([0.0, 0.0, 0.0], [0.0, 0.05, 0.0], 0.045)],
         "blue",
     ));
     spec.joint(revolute(
@@ -151,11 +122,7 @@ pub(super) fn add(spec: &mut RobotSpec) {
     spec.link(LinkSpec::body(
         "wrist_2_link",
         1.219,
-        vec![Geom::capsule_between(
-            [0.0, 0.0, 0.0],
-            [0.0, 0.0, 0.05],
-            0.045,
-        )],
+        vec![Geom::capsule_between([0.0, 0.0, 0.0], [0.0, 0.0, 0.05], 0.045)],
         "blue",
     ));
     spec.joint(revolute(
@@ -169,11 +136,7 @@ pub(super) fn add(spec: &mut RobotSpec) {
     spec.link(LinkSpec::body(
         "wrist_3_link",
         0.1879,
-        vec![Geom::capsule_between(
-            [0.0, 0.0, 0.0],
-            [0.0, 0.045, 0.0],
-            0.04,
-        )],
+        vec![Geom::capsule_between([0.0, 0.0, 0.0], [0.0, 0.045, 0.0], 0.04)],
         "grey",
     ));
     spec.joint(JointSpec::fixed(

@@ -18,68 +18,42 @@ pub const WAIT: Duration = Duration::from_secs(60);
 /// (leader, follower), separate zenoh peers joined over tcp/127.0.0.1.
 pub async fn two_sites() -> (Bus, Bus) {
     let port = free_loopback_port().expect("free port");
-    let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port))
-        .await
-        .expect("follower session");
-    let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port))
-        .await
-        .expect("leader session");
+    let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await.expect("follower session");
+    let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await.expect("leader session");
     (leader, follower)
 }
 
 pub fn config(dir: &Path) -> RecorderConfig {
-    RecorderConfig {
-        out_dir: dir.to_owned(),
-        flush_interval_ms: 100,
-        urdf: None,
-        ..RecorderConfig::default()
-    }
+    RecorderConfig { out_dir: dir.to_owned(), flush_interval_ms: 100, urdf: None, ..RecorderConfig::default() }
 }
 
 pub async fn recorder(bus: &Bus, dir: &Path) -> Recorder {
-    let context = RecordingContext::new(bus.site())
-        .with_config("teleop.toml", "[follower]\nservices = [\"recorder\"]\n");
-    Recorder::start(bus, config(dir), context)
-        .await
-        .expect("recorder starts")
+    let context =
+        RecordingContext::new(bus.site()).with_config("teleop.toml", "[follower]\nservices = [\"recorder\"]\n");
+    Recorder::start(bus, config(dir), context).await.expect("recorder starts")
 }
 
 /// Polls `done` every 20 ms until it holds, or panics after [`WAIT`].
 pub async fn until(what: &str, mut done: impl FnMut() -> bool) {
     let deadline = tokio::time::Instant::now() + WAIT;
     while !done() {
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "timed out waiting for {what}"
-        );
+        assert!(tokio::time::Instant::now() < deadline, "timed out waiting for {what}");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
 
 /// Publishes `make()` until the recorder has written one on this key (the sessions connect
 /// and routes propagate in the background).
-pub async fn warm_up<M: Stamped>(
-    publisher: &Publisher<M>,
-    recorder: &Recorder,
-    make: impl Fn() -> M,
-) {
+pub async fn warm_up<M: Stamped>(publisher: &Publisher<M>, recorder: &Recorder, make: impl Fn() -> M) {
     let key = publisher.key().to_owned();
     let deadline = tokio::time::Instant::now() + WAIT;
     loop {
         publisher.put(&mut make()).await.expect("put");
         tokio::time::sleep(Duration::from_millis(50)).await;
-        if recorder
-            .snapshot()
-            .streams
-            .get(&key)
-            .is_some_and(|c| c.written > 0)
-        {
+        if recorder.snapshot().streams.get(&key).is_some_and(|c| c.written > 0) {
             return;
         }
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "{key} never reached the recorder"
-        );
+        assert!(tokio::time::Instant::now() < deadline, "{key} never reached the recorder");
     }
 }
 
@@ -101,10 +75,7 @@ struct HeaderOnly {
 }
 
 pub fn header_of(data: &[u8]) -> v1::Header {
-    HeaderOnly::decode(data)
-        .expect("decodes")
-        .header
-        .expect("has a header")
+    HeaderOnly::decode(data).expect("decodes").header.expect("has a header")
 }
 
 pub fn messages(path: &Path) -> (Vec<Seen>, read::ReadEnd) {
@@ -160,11 +131,7 @@ pub fn python_validator() -> Option<(String, PathBuf)> {
 }
 
 /// Runs the Python validator; returns its JSON reports (one per file), panicking if invalid.
-pub fn validate_with_python(
-    files: &[PathBuf],
-    recover: bool,
-    expect_attachments: &[&str],
-) -> Option<Vec<String>> {
+pub fn validate_with_python(files: &[PathBuf], recover: bool, expect_attachments: &[&str]) -> Option<Vec<String>> {
     let (python, script) = python_validator()?;
     let mut cmd = std::process::Command::new(python);
     cmd.arg(script).arg("--json");

@@ -51,7 +51,15 @@ pub struct EmulatedHand {
 impl EmulatedHand {
     #[must_use]
     pub fn new(cfg: AllegroEmulatorConfig) -> Self {
-        Self { cfg, servo_on: false, period_ms: 0, next_stream_s: 0.0, torques_nm: [0.0; HAND_DOF], last_torque_s: None, counters: HandCounters::default() }
+        Self {
+            cfg,
+            servo_on: false,
+            period_ms: 0,
+            next_stream_s: 0.0,
+            torques_nm: [0.0; HAND_DOF],
+            last_torque_s: None,
+            counters: HandCounters::default(),
+        }
     }
 
     #[must_use]
@@ -106,6 +114,7 @@ impl EmulatedHand {
                 self.counters.torque_frames += 1;
                 if self.servo_on {
                     let f = usize::from(finger);
+                    #[allow(clippy::needless_range_loop)] // parallel arrays indexed by joint
                     for j in 0..JOINTS_PER_FINGER {
                         self.torques_nm[4 * f + j] = self.cfg.pwm.pwm_to_torque(pwm[j]);
                     }

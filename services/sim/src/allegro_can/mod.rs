@@ -17,8 +17,8 @@ mod hand;
 mod server;
 
 pub use hand::{EmulatedHand, HandCounters, Reaction};
-pub use server::{AllegroEmulator, EmulatorCounters};
 use serde::{Deserialize, Serialize};
+pub use server::{AllegroEmulator, EmulatorCounters};
 use teleop_allegro::{HandType, PwmConfig};
 
 /// `[follower.twin.allegro]`: where the emulated hand listens and how it behaves.

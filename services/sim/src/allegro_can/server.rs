@@ -79,7 +79,7 @@ impl Shared {
         let text: Arc<str> = Arc::from(text);
         let mut clients = relock(self.clients.lock());
         clients.retain(|c| {
-            if Some(c.id) == except || !c.raw_since.is_some_and(|t| t.elapsed() >= grace) {
+            if Some(c.id) == except || c.raw_since.is_none_or(|t| t.elapsed() < grace) {
                 return true;
             }
             match c.tx.try_send(Arc::clone(&text)) {
@@ -147,7 +147,8 @@ impl AllegroEmulator {
         if twin.with(|t| t.robot().is_none()) {
             return Err(SimError::NoRobot);
         }
-        let listener = TcpListener::bind(&cfg.listen).map_err(|e| SimError::Config(format!("allegro emulation: binding {}: {e}", cfg.listen)))?;
+        let listener = TcpListener::bind(&cfg.listen)
+            .map_err(|e| SimError::Config(format!("allegro emulation: binding {}: {e}", cfg.listen)))?;
         let local_addr = listener.local_addr().map_err(|e| SimError::Config(format!("allegro emulation: {e}")))?;
         listener.set_nonblocking(true).map_err(|e| SimError::Config(format!("allegro emulation: {e}")))?;
         let dt_s = twin.with(|t| t.dt_s());
@@ -164,7 +165,9 @@ impl AllegroEmulator {
             threads: Mutex::new(Vec::new()),
             dt_s,
         });
-        let spawned = shared.spawn("allegro-accept", move |s| accept_loop(&s, &listener)).and_then(|()| shared.spawn("allegro-hand", |s| hand_loop(&s)));
+        let spawned = shared
+            .spawn("allegro-accept", move |s| accept_loop(&s, &listener))
+            .and_then(|()| shared.spawn("allegro-hand", |s| hand_loop(&s)));
         if let Err(e) = spawned {
             shared.stop.store(true, Relaxed);
             return Err(SimError::Config(format!("allegro emulation: threads: {e}")));
@@ -293,7 +296,9 @@ fn reader_loop(s: &Shared, mut stream: TcpStream, id: u64, tx: &SyncSender<Arc<s
         match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => splitter.push(&buf[..n]),
-            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => continue,
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => {
+                continue;
+            }
             Err(_) => break,
         }
         let discarded = splitter.discarded_bytes;

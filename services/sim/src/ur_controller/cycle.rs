@@ -290,10 +290,10 @@ fn control_step(shared: &Shared, t: &mut Twin, st: &mut ControllerState, dt: f64
     let mut ended = None;
     if let (Some(p), false) = (state.program.as_mut(), state.paused) {
         let step = p.step(&mut state.registers, &setpoint, now, dt);
-        if let Some(target) = step.target {
-            if let Err(e) = t.set_arm_target(target) {
-                ended = Some(format!("target refused: {e}"));
-            }
+        if let Some(target) = step.target
+            && let Err(e) = t.set_arm_target(target)
+        {
+            ended = Some(format!("target refused: {e}"));
         }
         if let Some(end) = step.end {
             ended = Some(match end {

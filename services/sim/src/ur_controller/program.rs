@@ -144,14 +144,14 @@ fn offset_of(text: &str, var: &str) -> Result<usize, ScriptError> {
     for line in text.lines() {
         let t = line.trim();
         let t = t.strip_prefix("global ").unwrap_or(t);
-        if let Some(rest) = t.strip_prefix(var) {
-            if let Some(value) = rest.trim_start().strip_prefix('=') {
-                // Only the leading digits: injected values may be followed by more text.
-                let v = value.trim_start();
-                let digits: String = v.chars().take_while(char::is_ascii_digit).collect();
-                if let Ok(n) = digits.parse::<usize>() {
-                    return if n + 12 <= REGISTER_COUNT { Ok(n) } else { Err(ScriptError::BadOffset(n)) };
-                }
+        if let Some(rest) = t.strip_prefix(var)
+            && let Some(value) = rest.trim_start().strip_prefix('=')
+        {
+            // Only the leading digits: injected values may be followed by more text.
+            let v = value.trim_start();
+            let digits: String = v.chars().take_while(char::is_ascii_digit).collect();
+            if let Ok(n) = digits.parse::<usize>() {
+                return if n + 12 <= REGISTER_COUNT { Ok(n) } else { Err(ScriptError::BadOffset(n)) };
             }
         }
     }

@@ -11,17 +11,7 @@ use crate::cli::BenchGpArgs;
 fn print_rows(rows: &[BenchRow]) {
     println!(
         "{:>5} {:>4} {:>6} {:>6} | {:>13} {:>13} {:>13} {:>13} | {:>15} | {:>6} {:>7}",
-        "N",
-        "grid",
-        "update",
-        "sample",
-        "solve",
-        "grid",
-        "mesh",
-        "variance",
-        "total",
-        "verts",
-        "evals"
+        "N", "grid", "update", "sample", "solve", "grid", "mesh", "variance", "total", "verts", "evals"
     );
     println!(
         "{:>29} | {:>13} {:>13} {:>13} {:>13} | {:>15} |",
@@ -70,10 +60,7 @@ fn reference_ms(
         .arg(script)
         .arg("--contacts")
         .arg(&csv)
-        .arg(format!(
-            "--prior-center={},{},{}",
-            centre[0], centre[1], centre[2]
-        ))
+        .arg(format!("--prior-center={},{},{}", centre[0], centre[1], centre[2]))
         .arg(format!("--prior-radius={}", scene.prior.radius_m))
         .arg(format!(
             "--bounds={},{},{},{},{},{}",
@@ -113,19 +100,11 @@ pub fn run(args: BenchGpArgs) -> anyhow::Result<()> {
     let mut reference = Vec::new();
     if let Some(script) = &args.reference {
         let grid = plan.grids.iter().copied().max().unwrap_or(64);
-        println!(
-            "\nside by side with the numpy reference ({}), full update at {grid}³:",
-            script.display()
-        );
+        println!("\nside by side with the numpy reference ({}), full update at {grid}³:", script.display());
         for &n in &plan.contacts {
             let ours = rows
                 .iter()
-                .find(|r| {
-                    r.contacts == n
-                        && r.grid == grid
-                        && r.update == "full"
-                        && r.sampling == "narrow"
-                })
+                .find(|r| r.contacts == n && r.grid == grid && r.update == "full" && r.sampling == "narrow")
                 .map(|r| r.total.median_ms);
             match (reference_ms(&args, script, n, grid), ours) {
                 (Ok(v), Some(ours)) => {
@@ -144,10 +123,7 @@ pub fn run(args: BenchGpArgs) -> anyhow::Result<()> {
         }
     }
     if args.json {
-        println!(
-            "{}",
-            serde_json::json!({ "rows": rows, "reference": reference })
-        );
+        println!("{}", serde_json::json!({ "rows": rows, "reference": reference }));
     }
     Ok(())
 }

@@ -115,7 +115,11 @@ pub fn run_fk(args: BenchFkArgs) -> anyhow::Result<()> {
             jac_us.push(micros(t2 - t1));
             dist_us.push(micros(t3 - t2));
         }
-        let rows = [("FK, whole assembly", &mut fk_us), ("Jacobian of hand_tcp", &mut jac_us), ("all capsule distances", &mut dist_us)];
+        let rows = [
+            ("FK, whole assembly", &mut fk_us),
+            ("Jacobian of hand_tcp", &mut jac_us),
+            ("all capsule distances", &mut dist_us),
+        ];
         for (i, (what, v)) in rows.into_iter().enumerate() {
             let (m, p99, max) = summarize(v);
             run_medians[i].push(m);
@@ -176,7 +180,8 @@ fn track(ik: &mut ArmIk, targets: &[Isometry3<f64>], figures: &mut IkFigures) ->
                 let reached = ik.target_pose(&s.q)?;
                 figures.worst_position_m =
                     figures.worst_position_m.max((reached.translation.vector - target.translation.vector).norm());
-                figures.worst_orientation_rad = figures.worst_orientation_rad.max(reached.rotation.angle_to(&target.rotation));
+                figures.worst_orientation_rad =
+                    figures.worst_orientation_rad.max(reached.rotation.angle_to(&target.rotation));
                 let step = s.q.iter().zip(&previous).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
                 figures.worst_step_rad = figures.worst_step_rad.max(step);
                 previous = s.q;
@@ -217,7 +222,9 @@ pub fn run_ik(args: BenchIkArgs) -> anyhow::Result<()> {
         args.blocks,
         args.runs
     );
-    println!("  reference, RelaxedIK Rust core on the circle, collisions on: median 39.5 µs, p99 109 µs, worst position error 1.4 mm");
+    println!(
+        "  reference, RelaxedIK Rust core on the circle, collisions on: median 39.5 µs, p99 109 µs, worst position error 1.4 mm"
+    );
     let mut summary = Vec::new();
     for (name, targets) in &scenarios {
         let mut per_mode_medians: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
@@ -271,7 +278,10 @@ pub fn run_ik(args: BenchIkArgs) -> anyhow::Result<()> {
         }));
     }
     if args.json {
-        println!("{}", serde_json::json!({ "bench": "ik", "model": model.name(), "runs": args.runs, "scenarios": summary }));
+        println!(
+            "{}",
+            serde_json::json!({ "bench": "ik", "model": model.name(), "runs": args.runs, "scenarios": summary })
+        );
     }
     Ok(())
 }

@@ -14,7 +14,9 @@ use std::{
 };
 
 use anyhow::{Context as _, bail};
-use teleop_bus::{Bus, BusConfig, Service as _, Shutdown, Site, SubscribeOptions, echo::EchoService, free_loopback_port, keys};
+use teleop_bus::{
+    Bus, BusConfig, Service as _, Shutdown, Site, SubscribeOptions, echo::EchoService, free_loopback_port, keys,
+};
 use teleop_msgs::v1;
 use zenoh::{Wait, qos::CongestionControl, qos::Priority};
 
@@ -170,7 +172,10 @@ pub fn run(args: BenchLatencyArgs) -> anyhow::Result<()> {
     let (t50, t99, tmax) = summarize(typed);
     let (r50, r99, rmax) = summarize(raw);
     let n = per_block * args.blocks;
-    println!("teleop bench latency: {PAYLOAD_BYTES}-byte command round trip over loopback TCP, {n} samples per stack in {} alternating blocks", args.blocks);
+    println!(
+        "teleop bench latency: {PAYLOAD_BYTES}-byte command round trip over loopback TCP, {n} samples per stack in {} alternating blocks",
+        args.blocks
+    );
     println!("{:<28} {:>10} {:>10} {:>10}", "stack", "p50 µs", "p99 µs", "max µs");
     println!("{:<28} {:>10.1} {:>10.1} {:>10.1}", "raw zenoh put/subscribe", r50, r99, rmax);
     println!("{:<28} {:>10.1} {:>10.1} {:>10.1}", "typed teleop-bus + echo", t50, t99, tmax);

@@ -18,7 +18,10 @@ use std::{
 };
 
 use anyhow::{Context as _, bail};
-use teleop_bus::{Bus, BusConfig, Service as _, Shutdown, Site, SubscribeOptions, free_loopback_port, keys, monitor::{LatencyMonitor, MonitorConfig}};
+use teleop_bus::{
+    Bus, BusConfig, Service as _, Shutdown, Site, SubscribeOptions, free_loopback_port, keys,
+    monitor::{LatencyMonitor, MonitorConfig},
+};
 use teleop_leader::{HapticsConfig, OperatorConfig};
 use teleop_msgs::v1;
 use teleop_virtuose::{
@@ -41,17 +44,16 @@ fn library(args: &BenchLeaderArgs) -> anyhow::Result<PathBuf> {
     if let Some(p) = fake_lib::near_executable() {
         return Ok(p);
     }
-    fake_lib::build().map_err(|e| anyhow::anyhow!("no --library given and the fake VirtuoseAPI could not be built: {e}"))
+    fake_lib::build()
+        .map_err(|e| anyhow::anyhow!("no --library given and the fake VirtuoseAPI could not be built: {e}"))
 }
 
 fn open(lib: &Arc<VirtuoseLibrary>, port: u16) -> anyhow::Result<(VirtuoseArm, HGlove)> {
-    let arm = VirtuoseArm::open(lib, &VirtuoseConfig { address: format!("localhost#{port}"), ..VirtuoseConfig::default() })?;
+    let arm =
+        VirtuoseArm::open(lib, &VirtuoseConfig { address: format!("localhost#{port}"), ..VirtuoseConfig::default() })?;
     let glove = HGlove::open(
         lib,
-        &HGloveConfig {
-            addresses: [1, 2, 3].map(|i| format!("localhost#{}", port + i)),
-            ..HGloveConfig::default()
-        },
+        &HGloveConfig { addresses: [1, 2, 3].map(|i| format!("localhost#{}", port + i)), ..HGloveConfig::default() },
     )?;
     Ok((arm, glove))
 }
@@ -111,7 +113,12 @@ struct PipelineFigures {
     steps: usize,
 }
 
-async fn pipeline(lib: &Arc<VirtuoseLibrary>, passivity: bool, steps: usize, port_base: u16) -> anyhow::Result<PipelineFigures> {
+async fn pipeline(
+    lib: &Arc<VirtuoseLibrary>,
+    passivity: bool,
+    steps: usize,
+    port_base: u16,
+) -> anyhow::Result<PipelineFigures> {
     let port = free_loopback_port()?;
     let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await?;
     let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await?;
@@ -126,12 +133,14 @@ async fn pipeline(lib: &Arc<VirtuoseLibrary>, passivity: bool, steps: usize, por
     let devices = DevicesService::with_devices(DevicesConfig::default(), Box::new(arm), Some(Box::new(glove)));
     let mut haptics_cfg = HapticsConfig::default();
     haptics_cfg.finger.passivity = passivity;
-    let (operator, haptics) = teleop_leader::leader_services(OperatorConfig::default(), haptics_cfg, Some(handle.clone()))
-        .map_err(|e| anyhow::anyhow!(e))?;
-    let mut tasks = Vec::new();
-    tasks.push(tokio::spawn(devices.run(leader.clone(), shutdown.clone())));
-    tasks.push(tokio::spawn(operator.run(leader.clone(), shutdown.clone())));
-    tasks.push(tokio::spawn(haptics.run(leader.clone(), shutdown.clone())));
+    let (operator, haptics) =
+        teleop_leader::leader_services(OperatorConfig::default(), haptics_cfg, Some(handle.clone()))
+            .map_err(|e| anyhow::anyhow!(e))?;
+    let tasks = vec![
+        tokio::spawn(devices.run(leader.clone(), shutdown.clone())),
+        tokio::spawn(operator.run(leader.clone(), shutdown.clone())),
+        tokio::spawn(haptics.run(leader.clone(), shutdown.clone())),
+    ];
 
     let states = leader.subscriber(&keys::HAPTIC_DEVICE_STATE, SubscribeOptions::default().queue(8192)).await?;
     let forces_pub = follower.publisher(&keys::FINGER_FORCES, "tactile").await?;
@@ -233,7 +242,12 @@ pub fn run(args: BenchLeaderArgs) -> anyhow::Result<()> {
     let lf = device_loop(&lib, args.seconds)?;
     let missed_pct = 100.0 * lf.missed as f64 / (lf.cycles + lf.missed).max(1) as f64;
     println!("teleop bench leader: device loop (Virtuose + HGlove) on {}", path.display());
-    println!("  cycles {}  missed {} ({missed_pct:.3} %)   target < 1 %: {}", lf.cycles, lf.missed, if missed_pct < 1.0 { "met" } else { "NOT met" });
+    println!(
+        "  cycles {}  missed {} ({missed_pct:.3} %)   target < 1 %: {}",
+        lf.cycles,
+        lf.missed,
+        if missed_pct < 1.0 { "met" } else { "NOT met" }
+    );
     println!("  {:<22} {:>9} {:>9} {:>9}", "", "p50 µs", "p99 µs", "max µs");
     println!("  {:<22} {:>9.0} {:>9.0} {:>9.0}", "cycle work time", lf.work.0, lf.work.1, lf.work.2);
     println!("  {:<22} {:>9.0} {:>9.0} {:>9.0}", "cycle period", lf.period.0, lf.period.1, lf.period.2);
@@ -242,8 +256,13 @@ pub fn run(args: BenchLeaderArgs) -> anyhow::Result<()> {
     eprintln!("finger-force pipeline: {} steps of {STEP_N} N per configuration …", args.steps);
     let off = rt.block_on(pipeline(&lib, false, args.steps, 54100))?;
     let on = rt.block_on(pipeline(&lib, true, args.steps, 54200))?;
-    println!("finger-force pipeline, synthetic follower → loopback TCP → haptics → device loop → glove (ms from publish)");
-    println!("  {:<26} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}", "", "steps", "10% p50", "10% p99", "10% max", "50% p50", "50% p99", "50% max");
+    println!(
+        "finger-force pipeline, synthetic follower → loopback TCP → haptics → device loop → glove (ms from publish)"
+    );
+    println!(
+        "  {:<26} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "", "steps", "10% p50", "10% p99", "10% max", "50% p50", "50% p99", "50% max"
+    );
     for (name, f) in [("passivity off", &off), ("passivity on", &on)] {
         println!(
             "  {:<26} {:>7} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
@@ -254,8 +273,20 @@ pub fn run(args: BenchLeaderArgs) -> anyhow::Result<()> {
     if args.json {
         println!(
             "{{\"loop\":{{\"cycles\":{},\"missed\":{},\"missed_pct\":{missed_pct:.4},\"work_us\":[{:.0},{:.0},{:.0}],\"period_us\":[{:.0},{:.0},{:.0}]}},\"pipeline_half_ms\":{{\"off\":[{:.2},{:.2},{:.2}],\"on\":[{:.2},{:.2},{:.2}]}}}}",
-            lf.cycles, lf.missed, lf.work.0, lf.work.1, lf.work.2, lf.period.0, lf.period.1, lf.period.2,
-            off.half_ms.0, off.half_ms.1, off.half_ms.2, on.half_ms.0, on.half_ms.1, on.half_ms.2
+            lf.cycles,
+            lf.missed,
+            lf.work.0,
+            lf.work.1,
+            lf.work.2,
+            lf.period.0,
+            lf.period.1,
+            lf.period.2,
+            off.half_ms.0,
+            off.half_ms.1,
+            off.half_ms.2,
+            on.half_ms.0,
+            on.half_ms.1,
+            on.half_ms.2
         );
     }
     Ok(())

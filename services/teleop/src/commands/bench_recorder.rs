@@ -26,9 +26,7 @@ use std::{
 
 use anyhow::{Context as _, bail};
 use prost::Message as _;
-use teleop_bus::{
-    Bus, BusConfig, Publisher, Site, SubscribeOptions, Subscriber, free_loopback_port, keys,
-};
+use teleop_bus::{Bus, BusConfig, Publisher, Site, SubscribeOptions, Subscriber, free_loopback_port, keys};
 use teleop_msgs::{Stamped, v1};
 
 use crate::{cli::BenchRecorderArgs, commands::record::cpu_s_of, runtime};
@@ -84,10 +82,7 @@ fn tactile() -> v1::TactileFrame {
         force_n: (0..48).map(|k| k as f32 * 0.01).collect(),
         ..Default::default()
     };
-    v1::TactileFrame {
-        sensors: teleop_msgs::FINGERS.iter().map(|&f| sensor(f)).collect(),
-        ..Default::default()
-    }
+    v1::TactileFrame { sensors: teleop_msgs::FINGERS.iter().map(|&f| sensor(f)).collect(), ..Default::default() }
 }
 
 struct Load {
@@ -104,26 +99,13 @@ async fn start_load(leader: &Bus, follower: &Bus) -> anyhow::Result<Load> {
     let mut threads = Vec::new();
     let s = || Arc::clone(&stop);
     let pose = || v1::Pose {
-        position_m: Some(v1::Vector3 {
-            x: 0.4,
-            y: 0.1,
-            z: 0.3,
-        }),
-        orientation: Some(v1::Quaternion {
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            w: 1.0,
-        }),
+        position_m: Some(v1::Vector3 { x: 0.4, y: 0.1, z: 0.3 }),
+        orientation: Some(v1::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
     };
     threads.push(spawn_stream(
         leader.publisher(&keys::ARM_COMMAND, "operator").await?,
         500.0,
-        move |_| v1::ArmCommand {
-            target_pose: Some(pose()),
-            enable: true,
-            ..Default::default()
-        },
+        move |_| v1::ArmCommand { target_pose: Some(pose()), enable: true, ..Default::default() },
         s(),
     ));
     threads.push(spawn_stream(
@@ -133,17 +115,13 @@ async fn start_load(leader: &Bus, follower: &Bus) -> anyhow::Result<Load> {
         s(),
     ));
     threads.push(spawn_stream(
-        leader
-            .publisher(&keys::HAPTIC_FORCE_COMMAND, "haptics")
-            .await?,
+        leader.publisher(&keys::HAPTIC_FORCE_COMMAND, "haptics").await?,
         500.0,
         |_| v1::HapticForceCommand::default(),
         s(),
     ));
     threads.push(spawn_stream(
-        leader
-            .publisher(&keys::HAPTIC_DEVICE_STATE, "haptics")
-            .await?,
+        leader.publisher(&keys::HAPTIC_DEVICE_STATE, "haptics").await?,
         500.0,
         |_| v1::HapticDeviceState::default(),
         s(),
@@ -171,20 +149,11 @@ async fn start_load(leader: &Bus, follower: &Bus) -> anyhow::Result<Load> {
         },
         s(),
     ));
-    threads.push(spawn_stream(
-        follower.publisher(&keys::TACTILE_FRAMES, "tactile").await?,
-        125.0,
-        |_| tactile(),
-        s(),
-    ));
+    threads.push(spawn_stream(follower.publisher(&keys::TACTILE_FRAMES, "tactile").await?, 125.0, |_| tactile(), s()));
     threads.push(spawn_stream(
         follower.publisher(&keys::FINGER_FORCES, "tactile").await?,
         500.0,
-        |_| v1::FingerForces {
-            normal_force_n: vec![0.5; 4],
-            in_contact: vec![true; 4],
-            ..Default::default()
-        },
+        |_| v1::FingerForces { normal_force_n: vec![0.5; 4], in_contact: vec![true; 4], ..Default::default() },
         s(),
     ));
     threads.push(spawn_stream(
@@ -193,12 +162,7 @@ async fn start_load(leader: &Bus, follower: &Bus) -> anyhow::Result<Load> {
         |_| v1::GroundTruth::default(),
         s(),
     ));
-    threads.push(spawn_stream(
-        follower.publisher(&keys::SHAPE_MESH, "gp").await?,
-        20.0,
-        mesh,
-        s(),
-    ));
+    threads.push(spawn_stream(follower.publisher(&keys::SHAPE_MESH, "gp").await?, 20.0, mesh, s()));
     threads.push(spawn_stream(
         follower.publisher(&keys::CONTACTS, "contacts").await?,
         10.0,
@@ -214,18 +178,10 @@ async fn start_load(leader: &Bus, follower: &Bus) -> anyhow::Result<Load> {
     Ok(Load {
         stop,
         threads,
-        arm_cmd: follower
-            .subscriber(&keys::ARM_COMMAND, SubscribeOptions::latest())
-            .await?,
-        hand_cmd: follower
-            .subscriber(&keys::HAND_COMMAND, SubscribeOptions::latest())
-            .await?,
-        forces: leader
-            .subscriber(&keys::FINGER_FORCES, SubscribeOptions::latest())
-            .await?,
-        arm_state: leader
-            .subscriber(&keys::ARM_STATE, SubscribeOptions::latest())
-            .await?,
+        arm_cmd: follower.subscriber(&keys::ARM_COMMAND, SubscribeOptions::latest()).await?,
+        hand_cmd: follower.subscriber(&keys::HAND_COMMAND, SubscribeOptions::latest()).await?,
+        forces: leader.subscriber(&keys::FINGER_FORCES, SubscribeOptions::latest()).await?,
+        arm_state: leader.subscriber(&keys::ARM_STATE, SubscribeOptions::latest()).await?,
     })
 }
 
@@ -239,10 +195,7 @@ impl Load {
 
     /// (p50, p99) one-way latency, ms, of the last 1024 messages of each control stream.
     fn latencies(&self) -> [(f64, f64); 4] {
-        let l = |s: v1::StreamStats| {
-            s.latency
-                .map_or((f64::NAN, f64::NAN), |l| (l.p50_ms, l.p99_ms))
-        };
+        let l = |s: v1::StreamStats| s.latency.map_or((f64::NAN, f64::NAN), |l| (l.p50_ms, l.p99_ms));
         [
             l(self.arm_cmd.stats().snapshot()),
             l(self.hand_cmd.stats().snapshot()),
@@ -286,9 +239,7 @@ fn gaps_in(dir: &Path) -> anyhow::Result<(u64, u64, BTreeMap<String, u64>)> {
         bytes += std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
         teleop_recorder::read::for_each_message(&file, |m| {
             if let Some(h) = HeaderOnly::decode(&m.data[..]).ok().and_then(|h| h.header) {
-                seqs.entry((m.channel.topic.clone(), h.source_id))
-                    .or_default()
-                    .push(h.seq);
+                seqs.entry((m.channel.topic.clone(), h.source_id)).or_default().push(h.seq);
             }
             messages += 1;
             ControlFlow::Continue(())
@@ -307,14 +258,7 @@ fn gaps_in(dir: &Path) -> anyhow::Result<(u64, u64, BTreeMap<String, u64>)> {
 fn spawn_recorder(port: u16, dir: &Path, stats: &Path, duration_s: f64) -> anyhow::Result<Child> {
     let exe = std::env::current_exe().context("locating the teleop binary")?;
     Command::new(exe)
-        .args([
-            "record",
-            "--site",
-            "follower",
-            "-e",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--out",
-        ])
+        .args(["record", "--site", "follower", "-e", &format!("tcp/127.0.0.1:{port}"), "--out"])
         .arg(dir)
         .arg("--stats-json")
         .arg(stats)
@@ -428,25 +372,10 @@ pub fn run(args: BenchRecorderArgs) -> anyhow::Result<()> {
         let _ = std::fs::remove_dir_all(&work);
     }
     let blocks = result?;
-    let pick = |rec: bool, f: fn(&Block) -> f64| {
-        median(
-            blocks
-                .iter()
-                .filter(|b| b.recording == rec)
-                .map(f)
-                .collect(),
-        )
-    };
-    let (off_cpu, on_cpu) = (
-        pick(false, |b| b.load_cpu_pct),
-        pick(true, |b| b.load_cpu_pct),
-    );
+    let pick = |rec: bool, f: fn(&Block) -> f64| median(blocks.iter().filter(|b| b.recording == rec).map(f).collect());
+    let (off_cpu, on_cpu) = (pick(false, |b| b.load_cpu_pct), pick(true, |b| b.load_cpu_pct));
     let rec_cpu = pick(true, |b| b.recorder_cpu_pct.unwrap_or(f64::NAN));
-    let gaps: u64 = blocks
-        .iter()
-        .filter_map(|b| b.gaps.as_ref())
-        .flat_map(|g| g.values())
-        .sum();
+    let gaps: u64 = blocks.iter().filter_map(|b| b.gaps.as_ref()).flat_map(|g| g.values()).sum();
     let dropped: u64 = blocks.iter().filter_map(|b| b.recorder_dropped).sum();
     println!("medians over {} blocks each:", args.blocks);
     println!(

@@ -30,14 +30,16 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         // The twin's hand and fingertip servers on free ports, for the same reason.
         config.follower.twin.allegro.listen = "127.0.0.1:0".to_owned();
         config.follower.twin.xela.listen = "127.0.0.1:0".to_owned();
-        let mut follower_services: Vec<String> = site::default_services(Site::Follower).into_iter().map(str::to_owned).collect();
+        let mut follower_services: Vec<String> =
+            site::default_services(Site::Follower).into_iter().map(str::to_owned).collect();
         follower_services.push(teleop_sim::ur_controller::service::SERVICE.to_owned());
         follower_services.push(teleop_follower::arm_control::SERVICE.to_owned());
         if args.synthetic_scene {
             // The synthetic scene stands in for everything the follower would publish (arm,
             // hand, forces, mesh, trial): the real publishers of those streams stay off, or
             // the page would see two robots and two meshes.
-            follower_services = vec!["monitor".to_owned(), "echo".to_owned(), teleop_vr_bridge::synth::SERVICE.to_owned()];
+            follower_services =
+                vec!["monitor".to_owned(), "echo".to_owned(), teleop_vr_bridge::synth::SERVICE.to_owned()];
         }
         let shutdown = runtime::shutdown_on_signal(args.duration);
 

@@ -3,9 +3,7 @@
 use std::{fs::File, io::BufWriter, time::Instant};
 
 use anyhow::{Context as _, bail};
-use teleop_shape::{
-    Bounds3, ColourMap, GpConfig, GridSpec, ShapeEstimator, SpherePrior, contacts_csv, ply,
-};
+use teleop_shape::{Bounds3, ColourMap, GpConfig, GridSpec, ShapeEstimator, SpherePrior, contacts_csv, ply};
 
 use crate::cli::{GpCommand, GpReconstructArgs};
 
@@ -19,17 +17,10 @@ pub fn run(cmd: GpCommand) -> anyhow::Result<()> {
 pub fn parse_list(text: &str, n: usize, what: &str) -> anyhow::Result<Vec<f64>> {
     let values: Vec<f64> = text
         .split(',')
-        .map(|s| {
-            s.trim()
-                .parse::<f64>()
-                .with_context(|| format!("{what}: '{s}' is not a number"))
-        })
+        .map(|s| s.trim().parse::<f64>().with_context(|| format!("{what}: '{s}' is not a number")))
         .collect::<Result<_, _>>()?;
     if values.len() != n {
-        bail!(
-            "{what}: expected {n} comma-separated numbers, got {}",
-            values.len()
-        );
+        bail!("{what}: expected {n} comma-separated numbers, got {}", values.len());
     }
     if let Some(v) = values.iter().find(|v| !v.is_finite()) {
         bail!("{what}: {v} is not finite");
@@ -47,16 +38,11 @@ pub struct Validated {
 
 pub fn validate(args: &GpReconstructArgs) -> anyhow::Result<Validated> {
     let c = parse_list(&args.prior_center, 3, "--prior-center")?;
-    let prior =
-        SpherePrior::new([c[0], c[1], c[2]], args.prior_radius).context("--prior-radius")?;
+    let prior = SpherePrior::new([c[0], c[1], c[2]], args.prior_radius).context("--prior-radius")?;
     let b = parse_list(&args.bounds, 6, "--bounds")?;
     let bounds = Bounds3::new([b[0], b[1], b[2]], [b[3], b[4], b[5]]).context("--bounds")?;
-    let n = usize::try_from(args.grid).map_err(|_| {
-        anyhow::anyhow!(
-            "--grid: grid must have at least 2 samples per axis, got {}",
-            args.grid
-        )
-    })?;
+    let n = usize::try_from(args.grid)
+        .map_err(|_| anyhow::anyhow!("--grid: grid must have at least 2 samples per axis, got {}", args.grid))?;
     let grid = GridSpec::new(bounds, n).context("--grid")?;
     let config = GpConfig {
         kernel_radius_m: args.kernel_radius.unwrap_or_else(|| bounds.diagonal_m()),
@@ -68,18 +54,13 @@ pub fn validate(args: &GpReconstructArgs) -> anyhow::Result<Validated> {
     } else {
         "--noise-var"
     })?;
-    Ok(Validated {
-        config,
-        prior,
-        grid,
-    })
+    Ok(Validated { config, prior, grid })
 }
 
 fn reconstruct(args: &GpReconstructArgs) -> anyhow::Result<()> {
     let v = validate(args)?;
     let contacts = contacts_csv::read_contacts(&args.contacts)?;
-    contacts_csv::check_contact_set(&contacts)
-        .with_context(|| format!("{}", args.contacts.display()))?;
+    contacts_csv::check_contact_set(&contacts).with_context(|| format!("{}", args.contacts.display()))?;
     let t = Instant::now();
     let mut estimator = ShapeEstimator::new(v.config, v.prior, v.grid)?;
     let report = estimator.add_contacts(&contacts);
@@ -88,8 +69,7 @@ fn reconstruct(args: &GpReconstructArgs) -> anyhow::Result<()> {
     }
     let rec = estimator.update();
     let total_ms = t.elapsed().as_secs_f64() * 1e3;
-    let file =
-        File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let file = File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut out = BufWriter::new(file);
     ply::write_ply(&mut out, &rec.mesh, &ColourMap::default())
         .with_context(|| format!("writing {}", args.out.display()))?;

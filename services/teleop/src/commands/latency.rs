@@ -27,7 +27,7 @@ pub fn bus_config(args: &SessionArgs) -> BusConfig {
 
 /// One line for a link: `leader→follower RTT p50 … p99 … max … offset … lost …`.
 pub fn format_link(l: &v1::LinkStats) -> String {
-    let rtt = l.rtt.clone().unwrap_or_default();
+    let rtt = l.rtt.unwrap_or_default();
     format!(
         "{}→{} RTT p50 {:.3} ms p99 {:.3} ms max {:.3} ms ({} samples) offset {:+.3} ms lost {}/{}{}",
         l.local_site,
@@ -55,7 +55,7 @@ pub fn format_table(all: &BTreeMap<String, v1::SiteStats>) -> String {
             "stream", "rate Hz", "p50 ms", "p99 ms", "gaps", "reord", "bad", "stale"
         ));
         for s in &stats.streams {
-            let lat = s.latency.clone().unwrap_or_default();
+            let lat = s.latency.unwrap_or_default();
             out.push_str(&format!(
                 "  {:<44} {:>8.1} {:>9.3} {:>9.3} {:>6} {:>6} {:>6} {:>6}\n",
                 s.key,

@@ -2,13 +2,13 @@
 
 mod alive;
 mod bench_arm;
-mod bench_hand;
 mod bench_gp;
+mod bench_hand;
+mod bench_kinematics;
 mod bench_latency;
+mod bench_leader;
 mod bench_recorder;
 mod bench_vr;
-mod bench_leader;
-mod bench_kinematics;
 mod demo;
 mod gp;
 mod latency;

@@ -27,13 +27,10 @@ pub fn context(
         .and_then(|p| std::fs::read_to_string(p).ok())
         .or_else(|| toml::to_string(config).ok())
         .unwrap_or_default();
-    let name = config_path.and_then(|p| p.file_name()).map_or_else(
-        || "teleop.toml".to_owned(),
-        |n| n.to_string_lossy().into_owned(),
-    );
-    RecordingContext::new(site)
-        .with_config(name, text)
-        .with_urdf(urdf)
+    let name = config_path
+        .and_then(|p| p.file_name())
+        .map_or_else(|| "teleop.toml".to_owned(), |n| n.to_string_lossy().into_owned());
+    RecordingContext::new(site).with_config(name, text).with_urdf(urdf)
 }
 
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
@@ -62,20 +59,12 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
         recorder_config.urdf = Some(urdf.clone());
     }
     // Session: the command line's endpoints when given, else the config's site bus.
-    let bus_cfg = if args.session.connect.is_empty()
-        && args.session.listen.is_empty()
-        && args.config.is_some()
-    {
+    let bus_cfg = if args.session.connect.is_empty() && args.session.listen.is_empty() && args.config.is_some() {
         config.site(site).bus.clone()
     } else {
         bus_config(&args.session)
     };
-    let context = context(
-        site,
-        &config,
-        args.config.as_deref(),
-        recorder_config.urdf.as_deref(),
-    );
+    let context = context(site, &config, args.config.as_deref(), recorder_config.urdf.as_deref());
     let rt = runtime::build_runtime()?;
     rt.block_on(async move {
         let shutdown = runtime::shutdown_on_signal(args.duration);
@@ -87,7 +76,12 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
         shutdown.wait().await;
         let report = recorder.stop().await?;
         for f in &report.files {
-            println!("  {} ({} messages{})", f.path.display(), f.messages, f.trial_id.as_deref().map(|t| format!(", trial {t}")).unwrap_or_default());
+            println!(
+                "  {} ({} messages{})",
+                f.path.display(),
+                f.messages,
+                f.trial_id.as_deref().map(|t| format!(", trial {t}")).unwrap_or_default()
+            );
         }
         println!(
             "teleop record: {} messages written, {} dropped, {} not recorded (unknown key or no header)",
@@ -100,7 +94,8 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
             if let Some(cpu) = runtime_cpu_s() {
                 json["cpu_s"] = serde_json::json!(cpu);
             }
-            std::fs::write(path, serde_json::to_string_pretty(&json)?).with_context(|| format!("writing {}", path.display()))?;
+            std::fs::write(path, serde_json::to_string_pretty(&json)?)
+                .with_context(|| format!("writing {}", path.display()))?;
         }
         if let Err(e) = bus.close().await {
             tracing::warn!("closing the bus: {e}");

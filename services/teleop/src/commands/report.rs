@@ -5,12 +5,7 @@ use crate::cli::ReportArgs;
 
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
     let summary = teleop_analysis::write_report(&args.trials, &args.out)?;
-    println!(
-        "teleop report: {} trials ({} failed) from {}",
-        summary.trials,
-        summary.failures,
-        args.trials.display()
-    );
+    println!("teleop report: {} trials ({} failed) from {}", summary.trials, summary.failures, args.trials.display());
     for f in &summary.files {
         println!("  {}", f.display());
     }

@@ -22,11 +22,7 @@ use crate::{
 
 fn twin_config(args: &SimArgs) -> anyhow::Result<TwinConfig> {
     let object: ObjectConfig = args.scene.parse().map_err(anyhow::Error::msg)?;
-    let mut cfg = TwinConfig {
-        object,
-        seed: args.seed,
-        ..TwinConfig::default()
-    };
+    let mut cfg = TwinConfig { object, seed: args.seed, ..TwinConfig::default() };
     cfg.arm.cycle_hz = args.cycle_hz;
     cfg.tactile = match args.layout {
         TaxelLayoutArg::Paper => TactileConfig::paper(),
@@ -44,28 +40,20 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let twin = Twin::new(cfg).context("building the twin")?;
     describe(&twin);
     let shared = SharedTwin::new(twin);
-    let runner = Runner::start(shared.clone(), RunnerConfig::default())
-        .context("starting the physics thread")?;
+    let runner = Runner::start(shared.clone(), RunnerConfig::default()).context("starting the physics thread")?;
     let rt = runtime::build_runtime()?;
     let result = rt.block_on(async {
         let shutdown = runtime::shutdown_on_signal(args.duration);
-        let bus = Bus::open(Site::Follower, &bus_config(&args.session))
-            .await
-            .context("opening the follower bus")?;
+        let bus = Bus::open(Site::Follower, &bus_config(&args.session)).await.context("opening the follower bus")?;
         let publisher = GroundTruthPublisher::new(shared.clone(), args.ground_truth_hz);
         let gt_shutdown = shutdown.clone();
         let gt = tokio::spawn(publisher.run(bus.clone(), gt_shutdown));
         let mut script = if args.demo_grasp {
-            Some(
-                shared
-                    .with(|t| GraspScript::new(t))
-                    .context("planning the demonstration grasp")?,
-            )
+            Some(shared.with(|t| GraspScript::new(t)).context("planning the demonstration grasp")?)
         } else {
             None
         };
-        let mut status =
-            tokio::time::interval(Duration::from_secs_f64(args.status_period.max(0.1)));
+        let mut status = tokio::time::interval(Duration::from_secs_f64(args.status_period.max(0.1)));
         let mut drive = tokio::time::interval(Duration::from_millis(1));
         drive.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
@@ -82,9 +70,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
                 }
             }
         }
-        gt.await
-            .context("ground-truth task")?
-            .map_err(|e| anyhow::anyhow!("ground truth: {e}"))?;
+        gt.await.context("ground-truth task")?.map_err(|e| anyhow::anyhow!("ground truth: {e}"))?;
         bus.close().await.context("closing the bus")?;
         anyhow::Ok(())
     });
@@ -130,10 +116,7 @@ fn describe(twin: &Twin) {
     } else {
         println!("  no robot");
     }
-    println!(
-        "  ground truth on {} (follower only)",
-        teleop_bus::keys::GROUND_TRUTH.key()
-    );
+    println!("  ground truth on {} (follower only)", teleop_bus::keys::GROUND_TRUTH.key());
 }
 
 fn print_status(shared: &SharedTwin, runner: &Runner) {
@@ -181,11 +164,7 @@ fn run_bench(cfg: TwinConfig, args: &SimArgs) -> anyhow::Result<()> {
         "twin bench: scene {} at {:.0} Hz with robot, box and tactile model ({}), {} blocks x {} steps",
         report.object,
         report.physics_hz,
-        if layout == TaxelLayoutKind::Paper4 {
-            "4 taxels/tip"
-        } else {
-            "4x4 taxels/tip"
-        },
+        if layout == TaxelLayoutKind::Paper4 { "4 taxels/tip" } else { "4x4 taxels/tip" },
         report.blocks,
         report.steps_per_block
     );

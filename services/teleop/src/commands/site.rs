@@ -49,7 +49,12 @@ pub fn configured_services(site: Site, config: &SiteConfig) -> Vec<String> {
         if config.arm.robot == teleop_follower::arm_control::Robot::Twin {
             names.push(teleop_sim::ur_controller::service::SERVICE.to_owned());
         }
-        for s in [teleop_follower::arm_control::SERVICE, teleop_follower::hand_control::SERVICE, teleop_follower::tactile::SERVICE, teleop_follower::contact_detector::SERVICE] {
+        for s in [
+            teleop_follower::arm_control::SERVICE,
+            teleop_follower::hand_control::SERVICE,
+            teleop_follower::tactile::SERVICE,
+            teleop_follower::contact_detector::SERVICE,
+        ] {
             names.push(s.to_owned());
         }
     }
@@ -77,19 +82,27 @@ pub struct RunningSite {
     pub tasks: JoinSet<(String, Result<(), teleop_bus::service::ServiceError>)>,
 }
 
-fn spawn<S: Service>(tasks: &mut JoinSet<(String, Result<(), teleop_bus::service::ServiceError>)>, service: S, bus: &Bus, shutdown: &Shutdown) {
+fn spawn<S: Service>(
+    tasks: &mut JoinSet<(String, Result<(), teleop_bus::service::ServiceError>)>,
+    service: S,
+    bus: &Bus,
+    shutdown: &Shutdown,
+) {
     let name = service.name().to_owned();
     let (bus, shutdown) = (bus.clone(), shutdown.clone());
     tasks.spawn(async move { (name, service.run(bus, shutdown).await) });
 }
 
 /// Starts `names` (or the site's defaults when empty) on `bus`.
-pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdown: &Shutdown) -> anyhow::Result<RunningSite> {
-    let names: Vec<String> = if names.is_empty() {
-        default_services(site).into_iter().map(str::to_owned).collect()
-    } else {
-        names.to_vec()
-    };
+pub fn start(
+    site: Site,
+    config: &SiteConfig,
+    bus: Bus,
+    names: &[String],
+    shutdown: &Shutdown,
+) -> anyhow::Result<RunningSite> {
+    let names: Vec<String> =
+        if names.is_empty() { default_services(site).into_iter().map(str::to_owned).collect() } else { names.to_vec() };
     let mut tasks = JoinSet::new();
     let mut monitor = None;
     let mut vr = None;
@@ -117,7 +130,12 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
                 spawn(&mut tasks, service, &bus, shutdown);
             }
             teleop_sim::ur_controller::service::SERVICE if site == Site::Follower => {
-                spawn(&mut tasks, teleop_sim::ur_controller::service::TwinService::new(config.twin.clone()), &bus, shutdown);
+                spawn(
+                    &mut tasks,
+                    teleop_sim::ur_controller::service::TwinService::new(config.twin.clone()),
+                    &bus,
+                    shutdown,
+                );
             }
             teleop_follower::hand_control::SERVICE if site == Site::Follower => {
                 let service = teleop_follower::hand_control::HandService::new(hand_config(config))
@@ -144,11 +162,17 @@ pub fn start(site: Site, config: &SiteConfig, bus: Bus, names: &[String], shutdo
             }
             teleop_recorder::SERVICE => {
                 // The recording carries the configuration it was made with: this site's section.
-                let text = toml::to_string(config).unwrap_or_else(|e| format!("# configuration not serialisable: {e}\n"));
+                let text =
+                    toml::to_string(config).unwrap_or_else(|e| format!("# configuration not serialisable: {e}\n"));
                 let context = teleop_recorder::RecordingContext::new(site)
                     .with_config(format!("{site}.toml"), text)
                     .with_urdf(config.recorder.urdf.as_deref());
-                spawn(&mut tasks, teleop_recorder::RecorderService::new(config.recorder.clone(), context), &bus, shutdown);
+                spawn(
+                    &mut tasks,
+                    teleop_recorder::RecorderService::new(config.recorder.clone(), context),
+                    &bus,
+                    shutdown,
+                );
             }
             other => bail!("unknown service '{other}' on the {site} site (known: {})", known_services(site).join(", ")),
         }
@@ -180,7 +204,11 @@ pub fn hand_config(config: &SiteConfig) -> teleop_follower::hand_control::HandCo
             teleop_allegro::TransportConfig::Socketcand { connect_timeout_ms, .. } => *connect_timeout_ms,
             teleop_allegro::TransportConfig::Socketcan { .. } => 2000,
         };
-        hand.driver.can = teleop_allegro::TransportConfig::Socketcand { address: a.listen.clone(), channel: a.channel.clone(), connect_timeout_ms };
+        hand.driver.can = teleop_allegro::TransportConfig::Socketcand {
+            address: a.listen.clone(),
+            channel: a.channel.clone(),
+            connect_timeout_ms,
+        };
         hand.driver.hand_id = a.hand_id;
     }
     hand
@@ -220,7 +248,8 @@ impl LeaderWiring {
     ) -> anyhow::Result<()> {
         let mapping = &config.operator.mapping;
         if self.both && self.shared.is_none() {
-            let m = teleop_leader::mapping::OperatorMapping::new(mapping.clone()).map_err(|e| anyhow::anyhow!("[leader.operator.mapping]: {e}"))?;
+            let m = teleop_leader::mapping::OperatorMapping::new(mapping.clone())
+                .map_err(|e| anyhow::anyhow!("[leader.operator.mapping]: {e}"))?;
             self.shared = Some(teleop_leader::LeaderShared::new(m));
         }
         match name {
@@ -229,10 +258,16 @@ impl LeaderWiring {
                 let shared = match &self.shared {
                     Some(s) => s.clone(),
                     None => teleop_leader::LeaderShared::new(
-                        teleop_leader::mapping::OperatorMapping::new(mapping.clone()).map_err(|e| anyhow::anyhow!("[leader.operator.mapping]: {e}"))?,
+                        teleop_leader::mapping::OperatorMapping::new(mapping.clone())
+                            .map_err(|e| anyhow::anyhow!("[leader.operator.mapping]: {e}"))?,
                     ),
                 };
-                spawn(tasks, teleop_leader::OperatorService::new(config.operator.clone(), shared, monitor), bus, shutdown);
+                spawn(
+                    tasks,
+                    teleop_leader::OperatorService::new(config.operator.clone(), shared, monitor),
+                    bus,
+                    shutdown,
+                );
             }
             _ => {
                 let service = match &self.shared {
@@ -267,6 +302,10 @@ impl RunningSite {
         if let Err(e) = self.bus.close().await {
             tracing::warn!(site = %self.site, "closing the bus: {e}");
         }
-        if failed.is_empty() { Ok(()) } else { bail!("{} service(s) of the {} site failed: {}", failed.len(), self.site, failed.join(", ")) }
+        if failed.is_empty() {
+            Ok(())
+        } else {
+            bail!("{} service(s) of the {} site failed: {}", failed.len(), self.site, failed.join(", "))
+        }
     }
 }

@@ -19,7 +19,12 @@ fn sites(arg: SiteArg) -> Vec<Site> {
     }
 }
 
-async fn run_sites(config: TeleopConfig, which: Vec<Site>, only: Option<String>, shutdown: Shutdown) -> anyhow::Result<()> {
+async fn run_sites(
+    config: TeleopConfig,
+    which: Vec<Site>,
+    only: Option<String>,
+    shutdown: Shutdown,
+) -> anyhow::Result<()> {
     // Refuse unknown services before opening any session.
     for site in &which {
         if let Some(name) = &only {

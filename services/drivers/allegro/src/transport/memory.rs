@@ -23,18 +23,8 @@ pub fn pair() -> (MemoryBus, MemoryBus) {
     let (a_tx, b_rx) = channel();
     let (b_tx, a_rx) = channel();
     (
-        MemoryBus {
-            tx: a_tx,
-            rx: a_rx,
-            name: "memory:a",
-            stats: TransportStats::default(),
-        },
-        MemoryBus {
-            tx: b_tx,
-            rx: b_rx,
-            name: "memory:b",
-            stats: TransportStats::default(),
-        },
+        MemoryBus { tx: a_tx, rx: a_rx, name: "memory:a", stats: TransportStats::default() },
+        MemoryBus { tx: b_tx, rx: b_rx, name: "memory:b", stats: TransportStats::default() },
     )
 }
 

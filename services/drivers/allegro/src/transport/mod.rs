@@ -74,19 +74,15 @@ impl TransportConfig {
     /// Opens the transport.
     pub fn open(&self) -> Result<Box<dyn CanBus>, CanError> {
         match self {
-            TransportConfig::Socketcand {
-                address,
-                channel,
-                connect_timeout_ms,
-            } => Ok(Box::new(socketcand_client::SocketcandClient::connect(
-                address,
-                channel,
-                Duration::from_millis(*connect_timeout_ms),
-            )?)),
-            #[cfg(all(target_os = "linux", feature = "socketcan"))]
-            TransportConfig::Socketcan { interface } => {
-                Ok(Box::new(socketcan::SocketCanBus::open(interface)?))
+            TransportConfig::Socketcand { address, channel, connect_timeout_ms } => {
+                Ok(Box::new(socketcand_client::SocketcandClient::connect(
+                    address,
+                    channel,
+                    Duration::from_millis(*connect_timeout_ms),
+                )?))
             }
+            #[cfg(all(target_os = "linux", feature = "socketcan"))]
+            TransportConfig::Socketcan { interface } => Ok(Box::new(socketcan::SocketCanBus::open(interface)?)),
             #[cfg(not(all(target_os = "linux", feature = "socketcan")))]
             TransportConfig::Socketcan { .. } => Err(CanError::Unsupported("socketcan")),
         }
@@ -95,9 +91,7 @@ impl TransportConfig {
     #[must_use]
     pub fn describe(&self) -> String {
         match self {
-            TransportConfig::Socketcand {
-                address, channel, ..
-            } => format!("socketcand {address} bus {channel}"),
+            TransportConfig::Socketcand { address, channel, .. } => format!("socketcand {address} bus {channel}"),
             TransportConfig::Socketcan { interface } => format!("socketcan {interface}"),
         }
     }
@@ -113,30 +107,17 @@ mod tests {
         struct Wrap {
             can: TransportConfig,
         }
-        let w: Wrap = toml::from_str("[can]\ntransport = \"socketcan\"\ninterface = \"can0\"\n")
-            .expect("parses");
-        assert_eq!(
-            w.can,
-            TransportConfig::Socketcan {
-                interface: "can0".into()
-            }
-        );
-        let w: Wrap =
-            toml::from_str("[can]\ntransport = \"socketcand\"\naddress = \"127.0.0.1:1\"\n")
-                .expect("parses");
-        assert!(
-            matches!(w.can, TransportConfig::Socketcand { ref channel, .. } if channel == "can0")
-        );
+        let w: Wrap = toml::from_str("[can]\ntransport = \"socketcan\"\ninterface = \"can0\"\n").expect("parses");
+        assert_eq!(w.can, TransportConfig::Socketcan { interface: "can0".into() });
+        let w: Wrap = toml::from_str("[can]\ntransport = \"socketcand\"\naddress = \"127.0.0.1:1\"\n").expect("parses");
+        assert!(matches!(w.can, TransportConfig::Socketcand { ref channel, .. } if channel == "can0"));
         assert!(toml::from_str::<Wrap>("[can]\ntransport = \"slcan\"\n").is_err());
     }
 
     #[cfg(all(target_os = "linux", feature = "socketcan"))]
     #[test]
     fn a_missing_socketcan_interface_is_a_typed_error() {
-        let r = TransportConfig::Socketcan {
-            interface: "nocan9".into(),
-        }
-        .open();
+        let r = TransportConfig::Socketcan { interface: "nocan9".into() }.open();
         assert!(matches!(r, Err(CanError::Io { .. })), "{:?}", r.err());
     }
 }

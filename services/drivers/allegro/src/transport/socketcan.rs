@@ -24,51 +24,32 @@ impl SocketCanBus {
     pub fn open(interface: &str) -> Result<Self, CanError> {
         let socket = CanSocket::open(interface)
             .map_err(|e| CanError::io(format!("opening SocketCAN interface {interface}"), e))?;
-        Ok(Self {
-            socket,
-            interface: interface.to_owned(),
-            stats: TransportStats::default(),
-        })
+        Ok(Self { socket, interface: interface.to_owned(), stats: TransportStats::default() })
     }
 
     fn to_socketcan(frame: &CanFrame) -> Result<ScFrame, CanError> {
         #[allow(clippy::cast_possible_truncation)]
-        let id = StandardId::new(frame.id() as u16)
-            .ok_or(crate::error::CodecError::Identifier(frame.id()))?;
-        let built = if frame.is_remote() {
-            ScFrame::new_remote(id, 0)
-        } else {
-            ScFrame::new(id, frame.payload())
-        };
-        built
-            .ok_or_else(|| CanError::Protocol(format!("frame {:#x} not representable", frame.id())))
+        let id = StandardId::new(frame.id() as u16).ok_or(crate::error::CodecError::Identifier(frame.id()))?;
+        let built = if frame.is_remote() { ScFrame::new_remote(id, 0) } else { ScFrame::new(id, frame.payload()) };
+        built.ok_or_else(|| CanError::Protocol(format!("frame {:#x} not representable", frame.id())))
     }
 }
 
 impl CanBus for SocketCanBus {
     fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
         let f = Self::to_socketcan(frame)?;
-        self.socket
-            .write_frame(&f)
-            .map_err(|e| CanError::io(format!("writing to {}", self.interface), e))?;
+        self.socket.write_frame(&f).map_err(|e| CanError::io(format!("writing to {}", self.interface), e))?;
         self.stats.frames_out += 1;
         Ok(())
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, CanError> {
-        match self
-            .socket
-            .read_frame_timeout(timeout.max(Duration::from_micros(100)))
-        {
+        match self.socket.read_frame_timeout(timeout.max(Duration::from_micros(100))) {
             Ok(f) => {
                 let converted = match (&f, f.id()) {
                     (ScFrame::Error(_), _) | (_, Id::Extended(_)) => None,
-                    (ScFrame::Remote(_), Id::Standard(id)) => {
-                        CanFrame::remote(u32::from(id.as_raw())).ok()
-                    }
-                    (ScFrame::Data(_), Id::Standard(id)) => {
-                        CanFrame::data(u32::from(id.as_raw()), f.data()).ok()
-                    }
+                    (ScFrame::Remote(_), Id::Standard(id)) => CanFrame::remote(u32::from(id.as_raw())).ok(),
+                    (ScFrame::Data(_), Id::Standard(id)) => CanFrame::data(u32::from(id.as_raw()), f.data()).ok(),
                 };
                 match converted {
                     Some(frame) => {
@@ -85,9 +66,7 @@ impl CanBus for SocketCanBus {
             Err(e)
                 if matches!(
                     e.kind(),
-                    std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::Interrupted
+                    std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted
                 ) =>
             {
                 Ok(None)

@@ -41,22 +41,14 @@ fn is_timeout(e: &std::io::Error) -> bool {
 impl SocketcandClient {
     /// Connects to `address` and opens `channel` in raw mode.
     pub fn connect(address: &str, channel: &str, timeout: Duration) -> Result<Self, CanError> {
-        let addrs: Vec<_> = address
-            .to_socket_addrs()
-            .map_err(|e| CanError::io(format!("resolving {address}"), e))?
-            .collect();
-        let first = addrs
-            .first()
-            .ok_or_else(|| CanError::Protocol(format!("{address} resolves to no address")))?;
+        let addrs: Vec<_> =
+            address.to_socket_addrs().map_err(|e| CanError::io(format!("resolving {address}"), e))?.collect();
+        let first = addrs.first().ok_or_else(|| CanError::Protocol(format!("{address} resolves to no address")))?;
         let stream = TcpStream::connect_timeout(first, timeout)
             .map_err(|e| CanError::io(format!("connecting to socketcand at {address}"), e))?;
         // Frames are small and latency matters more than packets.
-        stream
-            .set_nodelay(true)
-            .map_err(|e| CanError::io("TCP_NODELAY", e))?;
-        stream
-            .set_write_timeout(Some(timeout))
-            .map_err(|e| CanError::io("write timeout", e))?;
+        stream.set_nodelay(true).map_err(|e| CanError::io("TCP_NODELAY", e))?;
+        stream.set_write_timeout(Some(timeout)).map_err(|e| CanError::io("write timeout", e))?;
         let mut client = Self {
             stream,
             splitter: Splitter::new(),
@@ -77,9 +69,7 @@ impl SocketcandClient {
     }
 
     fn write_text(&mut self, text: &str) -> Result<(), CanError> {
-        self.stream
-            .write_all(text.as_bytes())
-            .map_err(|e| CanError::io(format!("writing to {}", self.address), e))
+        self.stream.write_all(text.as_bytes()).map_err(|e| CanError::io(format!("writing to {}", self.address), e))
     }
 
     /// Reads once (up to `timeout`) into the splitter; `false` on timeout.
@@ -133,17 +123,12 @@ impl SocketcandClient {
                 return if *first == wanted {
                     Ok(())
                 } else {
-                    Err(CanError::Protocol(format!(
-                        "expected {wanted:?}, got {first:?}"
-                    )))
+                    Err(CanError::Protocol(format!("expected {wanted:?}, got {first:?}")))
                 };
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                return Err(CanError::Protocol(format!(
-                    "no {wanted:?} from {} within {timeout:?}",
-                    self.address
-                )));
+                return Err(CanError::Protocol(format!("no {wanted:?} from {} within {timeout:?}", self.address)));
             }
             self.fill(left)?;
         }
