@@ -377,7 +377,9 @@ mod tests {
         }
         // 1 rad/s at 2 rad/s² stops after 0.5 s and 0.25 rad; the slower joint proportionally.
         assert!((cycles as f64 * 0.008 - 0.5).abs() < 0.02, "{cycles} cycles");
-        assert!((last[0] - 0.25).abs() < 1e-9 && (last[1] - 0.125).abs() < 1e-9, "{last:?}");
+        // Within the discretisation of the controller's cycle (a·dt² at 8 ms: 1.3e-4 rad).
+        let tol = 2.0 * 0.008 * 0.008;
+        assert!((last[0] - 0.25).abs() < tol && (last[1] - 0.125).abs() < tol, "{last:?}");
         r.input_int[24] = cmd::NONE;
         p.step(&mut r, &moving, 0.0, 0.008);
         assert_eq!(r.output_int[24], handshake::READY);
