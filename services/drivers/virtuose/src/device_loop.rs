@@ -336,7 +336,9 @@ impl Runner {
             finger_invalid: [false; 3],
             arm_bad: false,
             estop: false,
-            tripped: false,
+            // Off until the first fresh setpoint: powering on is the re-arm path, whether
+            // setpoints were already flowing at the first cycle or not.
+            tripped: true,
             write_failing: false,
             cycle: 0,
         }
@@ -615,6 +617,17 @@ mod tests {
         (lp, events, op)
     }
 
+    /// Waits until the device renders the fed setpoints. Whether the loop's first cycle saw
+    /// no setpoint (a trip, then `PowerRestored`) or already a fresh one (no event at all)
+    /// depends on thread start-up order, so the tests wait for the rendering itself.
+    fn wait_rendering(op: &crate::sim::SimHandle) {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !(op.snapshot().arm_powered && op.snapshot().rendered_wrench.iter().any(|w| *w != 0.0)) {
+            assert!(Instant::now() < deadline, "setpoints not rendered within 10 s");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
     fn wait_for(events: &mut mpsc::UnboundedReceiver<DeviceEvent>, want: impl Fn(&EventKind) -> bool) -> DeviceEvent {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
@@ -645,7 +658,7 @@ mod tests {
         let stop = Arc::new(AtomicBool::new(false));
         let sp = ForceSetpoint { wrench: [30.0, 40.0, 0.0, 0.0, 0.0, 0.5], finger_forces_n: [2.0, 50.0, f64::NAN] };
         let feed = feeder(Arc::clone(lp.hub()), sp, Arc::clone(&stop));
-        wait_for(&mut events, |k| *k == EventKind::PowerRestored);
+        wait_rendering(&op);
         std::thread::sleep(Duration::from_millis(100));
         let s = op.snapshot();
         assert!(s.arm_powered);
@@ -673,7 +686,7 @@ mod tests {
         let stop = Arc::new(AtomicBool::new(false));
         let sp = ForceSetpoint { wrench: [3.0, 0.0, 0.0, 0.0, 0.0, 0.0], finger_forces_n: [1.0, 1.0, 1.0] };
         let feed = feeder(Arc::clone(lp.hub()), sp, Arc::clone(&stop));
-        wait_for(&mut events, |k| *k == EventKind::PowerRestored);
+        wait_rendering(&op);
         std::thread::sleep(Duration::from_millis(50));
         assert!(op.snapshot().rendered_wrench[0] > 2.9);
 
