@@ -17,19 +17,9 @@ use teleop_sim::ur_controller::service::{TwinService, TwinServiceConfig};
 use teleop_sim::ur_controller::{Series, UrControllerConfig};
 use teleop_ur5::Ur5DriverConfig;
 
+use super::percentile::percentile_ms;
 use crate::cli::BenchArmArgs;
 use crate::runtime;
-
-fn percentile(sorted: &[i64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
-    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
-    #[allow(clippy::cast_precision_loss)]
-    let v = sorted[i] as f64;
-    v * 1e-6
-}
 
 pub fn run(args: BenchArmArgs) -> anyhow::Result<()> {
     runtime::init_tracing();
@@ -50,7 +40,7 @@ pub fn run(args: BenchArmArgs) -> anyhow::Result<()> {
         let (lat, sent, commands) = rt.block_on(one_run(&args, series))?;
         let mut sorted = lat.clone();
         sorted.sort_unstable();
-        let (p50, p99, max) = (percentile(&sorted, 0.5), percentile(&sorted, 0.99), percentile(&sorted, 1.0));
+        let (p50, p99, max) = (percentile_ms(&sorted, 0.5), percentile_ms(&sorted, 0.99), percentile_ms(&sorted, 1.0));
         println!(
             "  run {}: {} commands, {} servo targets sent, {} with a command stamp: p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms",
             run + 1,

@@ -18,19 +18,9 @@ use teleop_sim::xela::{XelaEmulator, XelaEmulatorConfig};
 use teleop_sim::{Twin, TwinConfig};
 use teleop_tactile::{TactileDriver, TactileDriverConfig, TactileEvent};
 
+use super::percentile::percentile_ms;
 use crate::cli::BenchHandArgs;
 use crate::runtime;
-
-fn percentile_ms(sorted: &[i64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
-    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
-    #[allow(clippy::cast_precision_loss)]
-    let v = sorted[i] as f64;
-    v * 1e-6
-}
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);

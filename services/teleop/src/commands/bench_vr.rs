@@ -29,14 +29,11 @@ struct Samples {
     triangles: usize,
 }
 
+/// The samples are kept in arrival order; percentiles want them sorted.
 fn percentile_ms(v: &[i64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
     let mut s = v.to_vec();
     s.sort_unstable();
-    let i = ((s.len() - 1) as f64 * p).round() as usize;
-    s[i] as f64 / 1e6
+    super::percentile::percentile_ms(&s, p)
 }
 
 fn mesh_msg(triangles: usize, revision: u64) -> v1::ShapeMesh {

@@ -12,6 +12,7 @@ mod bench_vr;
 mod demo;
 mod gp;
 mod latency;
+mod percentile;
 mod record;
 mod replay;
 mod report;
