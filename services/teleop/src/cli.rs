@@ -41,6 +41,8 @@ pub enum Command {
     Replay(ReplayArgs),
     /// Table I, Table II (two-way ANOVA) and Fig. 4/5 from a trials CSV.
     Report(ReportArgs),
+    /// Run a schedule of the paper's trials on the digital twin and write the trials file.
+    Experiment(ExperimentArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -68,6 +70,36 @@ pub struct DemoArgs {
     /// Address of the VR page, overriding `[leader.vr] listen` (port 0: a free port).
     #[arg(long)]
     pub vr_listen: Option<String>,
+    /// The object configuration of the demo's trial (O1, O2 or O3).
+    #[arg(long, default_value = "O1")]
+    pub object: teleop_sim::ObjectConfig,
+    /// Pace of the demo's trial as a multiple of real time (0: as fast as the physics runs).
+    #[arg(long, default_value_t = 1.0)]
+    pub trial_speed: f64,
+    /// Run no trial: only the two sites.
+    #[arg(long)]
+    pub no_trial: bool,
+    /// Stop the demo when its trial has been scored (default: keep running until Ctrl-C or
+    /// `--duration`, so the VR page stays up).
+    #[arg(long)]
+    pub exit_after_trial: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// `paper` (90 trials: O1/O2/O3 × 5 repetitions × 3 sessions × 2 days), `quick` (one per
+    /// configuration), or a list such as `O1*5,O3`.
+    #[arg(long, default_value = "quick")]
+    pub schedule: String,
+    /// Seed of the schedule's order and of every trial's scene.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output directory (default: `runs/<UTC time>`); the trials file is `trials.csv` in it.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// No progress bar (one line per trial only).
+    #[arg(long)]
+    pub no_progress: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1,5 +1,6 @@
 //! The binary as a user runs it: `teleop demo` prints what it runs and exits cleanly, on a
-//! duration and on Ctrl-C (SIGINT); `teleop latency --once` reads a running system.
+//! duration and on Ctrl-C (SIGINT), and runs and scores a trial; `teleop experiment` writes a
+//! trials file; `teleop latency --once` reads a running system.
 
 use std::{
     io::{BufRead as _, BufReader},
@@ -62,7 +63,7 @@ fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
 #[test]
 fn demo_runs_for_a_duration_and_exits_cleanly() {
     let mut child = teleop()
-        .args(["demo", "--duration", "3", "--status-period", "1"])
+        .args(["demo", "--no-trial", "--duration", "3", "--status-period", "1"])
         .stdout(Stdio::piped())
         .spawn()
         .expect("spawn");
@@ -78,7 +79,7 @@ fn demo_runs_for_a_duration_and_exits_cleanly() {
 #[cfg(unix)]
 #[test]
 fn demo_stops_cleanly_on_ctrl_c() {
-    let mut child = teleop().arg("demo").stdout(Stdio::piped()).spawn().expect("spawn");
+    let mut child = teleop().args(["demo", "--no-trial"]).stdout(Stdio::piped()).spawn().expect("spawn");
     let rx = lines_of(&mut child);
     let mut seen = Vec::new();
     wait_for_line(&rx, "watch it", &mut seen);
@@ -90,7 +91,7 @@ fn demo_stops_cleanly_on_ctrl_c() {
 
 #[test]
 fn latency_prints_a_table_of_a_running_system() {
-    let mut demo = teleop().arg("demo").stdout(Stdio::piped()).spawn().expect("spawn");
+    let mut demo = teleop().args(["demo", "--no-trial"]).stdout(Stdio::piped()).spawn().expect("spawn");
     let rx = lines_of(&mut demo);
     let mut seen = Vec::new();
     wait_for_line(&rx, "watch it", &mut seen);
@@ -107,6 +108,69 @@ fn latency_prints_a_table_of_a_running_system() {
     assert!(text.contains("== follower") || text.contains("== leader"), "{text}");
     assert!(text.contains("RTT p50"), "{text}");
     assert!(text.contains("teleop/*/monitor/ping"), "streams are listed: {text}");
+}
+
+/// The rows of a trials file: the header and one line per trial.
+fn trial_rows(csv: &std::path::Path) -> Vec<String> {
+    std::fs::read_to_string(csv)
+        .unwrap_or_else(|e| panic!("{}: {e}", csv.display()))
+        .lines()
+        .map(str::to_owned)
+        .collect()
+}
+
+#[test]
+fn demo_runs_a_trial_prints_its_scores_and_writes_the_trials_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut child = teleop()
+        .current_dir(dir.path())
+        .args(["demo", "--object", "O3", "--trial-speed", "0", "--exit-after-trial", "--status-period", "30"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    let rx = lines_of(&mut child);
+    let mut seen = Vec::new();
+    wait_for_line(&rx, "trial     O3", &mut seen);
+    wait_for_line(&rx, "trial O3 scored", &mut seen);
+    wait_for_line(&rx, "overall", &mut seen);
+    wait_for_line(&rx, "trials    ", &mut seen);
+    wait_for_line(&rx, "stopped cleanly", &mut seen);
+    assert!(wait_exit(&mut child).success(), "{}", seen.join("\n"));
+    let path = seen
+        .iter()
+        .find_map(|l| l.trim().strip_prefix("trials").map(|p| dir.path().join(p.trim())))
+        .expect("the demo names its trials file");
+    let rows = trial_rows(&path);
+    assert_eq!(rows.len(), 2, "a header and one trial: {rows:?}");
+    assert!(rows[0].starts_with("day,session,object,repetition,success"), "{}", rows[0]);
+    assert!(rows[1].starts_with("1,1,O3,1,"), "{}", rows[1]);
+}
+
+#[test]
+fn experiment_runs_a_schedule_into_a_trials_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("run");
+    let result = teleop()
+        .args(["experiment", "--schedule", "O3", "--no-progress", "--seed", "7", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run");
+    let text = String::from_utf8_lossy(&result.stdout);
+    assert!(result.status.success(), "{text}\n{}", String::from_utf8_lossy(&result.stderr));
+    assert!(text.contains("1 trials written"), "{text}");
+    assert!(text.contains("overall"), "{text}");
+    let rows = trial_rows(&out.join("trials.csv"));
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    let seed_column = rows[0].split(',').position(|c| c == "seed").expect("a seed column");
+    // Each trial's scene seed is the schedule's seed plus the trial's index (from 1).
+    assert_eq!(rows[1].split(',').nth(seed_column), Some("8"), "{}", rows[1]);
+
+    let bad = teleop().args(["experiment", "--schedule", "O4*2", "--out"]).arg(dir.path().join("bad")).output();
+    let bad = bad.expect("run");
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("O4"), "the bad schedule is named: {err}");
+    assert!(!dir.path().join("bad").join("trials.csv").exists(), "no file for a schedule that does not parse");
 }
 
 #[test]

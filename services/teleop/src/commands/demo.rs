@@ -9,7 +9,7 @@ use teleop_bus::{Bus, Site, free_loopback_port};
 
 use crate::{
     cli::DemoArgs,
-    commands::{latency::format_link, site},
+    commands::{experiment, latency::format_link, site},
     config::TeleopConfig,
     runtime,
 };
@@ -59,6 +59,30 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
                 None => println!("  vr page   not listening (see the log)"),
             }
         }
+        // One trial of the paper's protocol, on a twin of its own beside the sites (the
+        // scripted, sighted reference operator), its trial state on the follower bus.
+        let trial = if args.no_trial || args.synthetic_scene {
+            None
+        } else {
+            if !(args.trial_speed.is_finite() && args.trial_speed >= 0.0) {
+                anyhow::bail!("--trial-speed must be a finite number ≥ 0 (0: as fast as the physics runs)");
+            }
+            println!(
+                "  trial     {} at {}× real time (operator: scripted, sighted reference); scores follow when it ends",
+                args.object, args.trial_speed
+            );
+            let bus = follower.bus.clone();
+            Some(
+                experiment::spawn_demo_trial(
+                    args.object,
+                    args.trial_speed,
+                    &bus,
+                    shutdown.clone(),
+                    args.exit_after_trial,
+                )
+                .await?,
+            )
+        };
 
         let monitor = leader.monitor.clone();
         let period = Duration::from_secs_f64(args.status_period.max(0.1));
@@ -76,6 +100,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         }
         if let Some(m) = &monitor {
             println!("final   {}", format_link(&m.link(Site::Follower)));
+        }
+        if let Some(t) = trial
+            && !matches!(tokio::task::spawn_blocking(move || t.join()).await, Ok(Ok(())))
+        {
+            println!("teleop demo: the trial's thread panicked");
         }
         leader.join().await?;
         follower.join().await?;

@@ -36,12 +36,7 @@ pub fn run_dir(root: &std::path::Path) -> PathBuf {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    root.join(format!(
-        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
-        rem / 3600,
-        (rem / 60) % 60,
-        rem % 60
-    ))
+    root.join(format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, (rem / 60) % 60, rem % 60))
 }
 
 fn phase_name(p: i32) -> &'static str {
@@ -127,12 +122,14 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
 /// The one trial `teleop demo` runs beside the two sites: the twin stepped on its own thread,
 /// paced at `speed` × real time (0: as fast as it goes), the trial state published on the
 /// follower bus (the VR page shows the countdowns and the target), the scores printed and
-/// written to `runs/<time>/trials.csv` when it ends. Stops early when `shutdown` triggers.
+/// written to `runs/<time>/trials.csv` when it ends. Stops early when `shutdown` triggers;
+/// triggers it when the trial is over if `exit_after`.
 pub async fn spawn_demo_trial(
     object: teleop_sim::ObjectConfig,
     speed: f64,
     follower: &teleop_bus::Bus,
     shutdown: teleop_bus::Shutdown,
+    exit_after: bool,
 ) -> anyhow::Result<std::thread::JoinHandle<()>> {
     let publisher = follower
         .publisher(&teleop_bus::keys::TRIAL_STATE, teleop_experiment::service::SERVICE)
@@ -147,31 +144,35 @@ pub async fn spawn_demo_trial(
         let start = std::time::Instant::now();
         let mut sim_start: Option<f64> = None;
         let mut operator = ScriptedOperator::default();
-        let result = run_schedule(&schedule, &mut operator, &ProtocolConfig::default(), TwinConfig::default(), &csv, |p| {
-            if let Progress::State(_, s, twin_s) = p {
-                let mut s = s.clone();
-                if let Err(e) = publisher.put_blocking(&mut s) {
-                    tracing::debug!(error = %e, "trial state not published");
-                }
-                if speed > 0.0 {
-                    let t0 = *sim_start.get_or_insert(twin_s);
-                    let due = Duration::from_secs_f64(((twin_s - t0) / speed).max(0.0));
-                    let now = start.elapsed();
-                    if due > now {
-                        std::thread::sleep(due - now);
+        let result =
+            run_schedule(&schedule, &mut operator, &ProtocolConfig::default(), TwinConfig::default(), &csv, |p| {
+                if let Progress::State(_, s, twin_s) = p {
+                    let mut s = s.clone();
+                    if let Err(e) = publisher.put_blocking(&mut s) {
+                        tracing::debug!(error = %e, "trial state not published");
+                    }
+                    if speed > 0.0 {
+                        let t0 = *sim_start.get_or_insert(twin_s);
+                        let due = Duration::from_secs_f64(((twin_s - t0) / speed).max(0.0));
+                        let now = start.elapsed();
+                        if due > now {
+                            std::thread::sleep(due - now);
+                        }
                     }
                 }
-            }
-            !shutdown.is_triggered()
-        });
+                !shutdown.is_triggered()
+            });
         match result {
             Ok(summary) if summary.overall.trials > 0 && !shutdown.is_triggered() => {
-                println!("teleop demo: trial {object} done (operator: scripted, sighted reference)");
+                println!("teleop demo: trial {object} scored (operator: scripted, sighted reference)");
                 print_summary(&summary);
                 println!("  trials    {}", csv.display());
             }
             Ok(_) => println!("teleop demo: the trial was stopped before it ended"),
             Err(e) => println!("teleop demo: the trial failed to run: {e:#}"),
+        }
+        if exit_after {
+            shutdown.trigger();
         }
     })?;
     Ok(thread)

@@ -10,6 +10,7 @@ mod bench_leader;
 mod bench_recorder;
 mod bench_vr;
 mod demo;
+mod experiment;
 mod gp;
 mod latency;
 mod percentile;
@@ -36,6 +37,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Record(args) => record::run(args),
         Command::Replay(args) => replay::run(args),
         Command::Report(args) => report::run(args),
+        Command::Experiment(args) => experiment::run(args),
         Command::Bench(bench) => match bench {
             BenchCommand::Latency(args) => bench_latency::run(args),
             BenchCommand::Vr(args) => bench_vr::run(args),
