@@ -28,7 +28,18 @@ pub struct BusConfig {
     /// many ms. Tools want that; services leave it unset and keep retrying in the background
     /// (a site waits for the other one to come up).
     pub connect_timeout_ms: Option<u64>,
+    /// Batches in each link's transmit queue for the real-time (control) and data-high (state)
+    /// priorities, 1–16. zenoh's default is 2: with express messages one batch is one message,
+    /// so a transmit task descheduled for a millisecond on a busy host drops control and state
+    /// messages to every subscriber, the recorder included. Unset: [`DEFAULT_TX_QUEUE_BATCHES`]
+    /// without a zenoh file, the file's (or zenoh's) value with one. A larger queue adds no
+    /// latency while the link keeps up; a link that stays behind still drops (newest wins).
+    pub tx_queue_batches: Option<u8>,
 }
+
+/// See [`BusConfig::tx_queue_batches`]: 16 is zenoh's maximum, about 6 ms of the system's
+/// 500 Hz control streams.
+pub const DEFAULT_TX_QUEUE_BATCHES: u8 = 16;
 
 impl BusConfig {
     /// A peer that listens on one loopback endpoint.
@@ -73,6 +84,18 @@ impl BusConfig {
         if self.zenoh_config.is_none() || self.multicast_scouting {
             set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
         }
+        let batches = self.tx_queue_batches.or(self.zenoh_config.is_none().then_some(DEFAULT_TX_QUEUE_BATCHES));
+        if let Some(n) = batches {
+            if !(1..=16).contains(&n) {
+                return Err(BusError::ConfigValue {
+                    key: "tx_queue_batches".into(),
+                    value: n.to_string(),
+                    reason: "zenoh allows 1 to 16 batches per priority".into(),
+                });
+            }
+            set("transport/link/tx/queue/size/real_time", n.to_string())?;
+            set("transport/link/tx/queue/size/data_high", n.to_string())?;
+        }
         Ok(config)
     }
 }
@@ -114,6 +137,21 @@ mod tests {
         let opened =
             tokio::time::timeout(std::time::Duration::from_secs(30), zenoh::open(cfg.to_zenoh().expect("valid"))).await;
         assert!(matches!(opened, Ok(Err(_))), "open must fail, not hang or succeed");
+    }
+
+    #[test]
+    fn transmit_queues_are_deep_by_default_and_checked() {
+        let z = BusConfig::loopback_listener(7000).to_zenoh().expect("valid");
+        let q = DEFAULT_TX_QUEUE_BATCHES.to_string();
+        assert_eq!(z.get_json("transport/link/tx/queue/size/real_time").expect("key"), q);
+        assert_eq!(z.get_json("transport/link/tx/queue/size/data_high").expect("key"), q);
+        let z = BusConfig { tx_queue_batches: Some(2), ..BusConfig::default() }.to_zenoh().expect("valid");
+        assert_eq!(z.get_json("transport/link/tx/queue/size/real_time").expect("key"), "2");
+        for bad in [0, 17] {
+            let err =
+                BusConfig { tx_queue_batches: Some(bad), ..BusConfig::default() }.to_zenoh().expect_err("out of range");
+            assert!(err.to_string().contains("tx_queue_batches"), "{err}");
+        }
     }
 
     #[test]

@@ -437,6 +437,23 @@ mod tests {
         (leader, follower)
     }
 
+    /// Waits until `meshes` (on the leader) is known to the follower's session: a put before
+    /// the subscription has propagated reaches nobody, and the estimator publishes its prior
+    /// only once. Probes are empty non-prior meshes, drained before returning.
+    async fn mesh_subscription_reaches(follower: &Bus, meshes: &Subscriber<v1::ShapeMesh>) {
+        let probe = follower.publisher(&keys::SHAPE_MESH, "probe").await.expect("pub");
+        let deadline = Instant::now() + WAIT;
+        loop {
+            probe.put(&mut v1::ShapeMesh::default()).await.expect("put");
+            if meshes.recv_timeout(Duration::from_millis(100)).await.is_ok() {
+                break;
+            }
+            assert!(Instant::now() < deadline, "the mesh subscription never reached the follower");
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        while meshes.try_recv().is_some() {}
+    }
+
     async fn next_mesh(
         sub: &Subscriber<v1::ShapeMesh>,
         what: &str,
@@ -480,6 +497,7 @@ mod tests {
     async fn mesh_converges_to_the_box_under_a_fast_contact_stream() {
         let (leader, follower) = two_sites().await;
         let meshes = leader.subscriber(&keys::SHAPE_MESH, SubscribeOptions::default().queue(1024)).await.expect("sub");
+        mesh_subscription_reaches(&follower, &meshes).await;
         let service = GpEstimatorService::new(scene_config(40)).expect("config");
         let counters = service.counters();
         let shutdown = Shutdown::new();
@@ -558,6 +576,7 @@ mod tests {
     async fn adopts_the_trial_prior() {
         let (leader, follower) = two_sites().await;
         let meshes = leader.subscriber(&keys::SHAPE_MESH, SubscribeOptions::default().queue(64)).await.expect("sub");
+        mesh_subscription_reaches(&follower, &meshes).await;
         let shutdown = Shutdown::new();
         let service = GpEstimatorService::new(scene_config(24)).expect("config");
         let task = tokio::spawn(service.run(follower.clone(), shutdown.clone()));

@@ -521,4 +521,8 @@ pub struct BenchRecorderArgs {
     /// Print the figures as one JSON line as well.
     #[arg(long)]
     pub json: bool,
+    /// Transmit-queue batches of the load's sessions for the control and state priorities
+    /// (default: the bus default; 2 is zenoh's own), to compare what the queue depth drops.
+    #[arg(long)]
+    pub tx_queue_batches: Option<u8>,
 }

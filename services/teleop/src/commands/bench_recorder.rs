@@ -291,10 +291,18 @@ pub fn run(args: BenchRecorderArgs) -> anyhow::Result<()> {
     let rt = runtime::build_runtime()?;
     let result = rt.block_on(async {
         let port = free_loopback_port()?;
-        let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await?;
-        let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await?;
+        let queue = args.tx_queue_batches;
+        let follower_config = BusConfig { tx_queue_batches: queue, ..BusConfig::loopback_listener(port) };
+        let leader_config = BusConfig { tx_queue_batches: queue, ..BusConfig::loopback_connector(port) };
+        let follower = Bus::open(Site::Follower, &follower_config).await?;
+        let leader = Bus::open(Site::Leader, &leader_config).await?;
         let load = start_load(&leader, &follower).await?;
-        println!("teleop bench recorder: synthetic full-system load on loopback (port {port}); {} block pairs of {} s", args.blocks, args.seconds);
+        println!(
+            "teleop bench recorder: synthetic full-system load on loopback (port {port}); {} block pairs of {} s; transmit queues of {} batches",
+            args.blocks,
+            args.seconds,
+            queue.unwrap_or(teleop_bus::config::DEFAULT_TX_QUEUE_BATCHES)
+        );
         tokio::time::sleep(Duration::from_secs(2)).await;
         let mut blocks = Vec::new();
         for k in 0..args.blocks * 2 {

@@ -22,6 +22,7 @@ pub fn bus_config(args: &SessionArgs) -> BusConfig {
         multicast_scouting: args.multicast_scouting,
         // A tool pointed at the wrong address should say so, not wait forever.
         connect_timeout_ms: (!args.connect.is_empty()).then_some(10_000),
+        tx_queue_batches: None,
     }
 }
 
