@@ -10,18 +10,33 @@ site's services would be, used to show what the routers let through.
                  -> puts "probe:<n>:<t_sent>" every P ms (default 50)
   probe.py open --connect E [--ca F --cert F --key-file F] --timeout-ms T
                  -> exit 0 if a session to E opened, 3 if it was refused
+  probe.py watch --connect E --key K [--key K2 ...] --seconds S --out F
+                 -> one JSON line per message of the services (protobuf, decoded by the
+                 small wire reader below: top-level fields and the common header), with the
+                 wall-clock arrival time "t"; prints {key: count}
+  probe.py forces --connect E --key K --seconds S [--newton N] [--period-ms P]
+                 -> publishes teleop.v1.FingerForces (N on every finger, stamped header):
+                 what the fingertip driver would send while the fingers press on an object
+  probe.py operator --connect E --seconds S [--period-ms P]
+                 -> the leader's arm command stream with the dead-man held: teleop.v1.ArmCommand
+                 (enable, no hold) every P ms (default 4), targeting the pose the follower's
+                 arm state reports first (the arm keeps still and follows); prints {"sent": n}
 
 It prints and never asserts: run.sh decides.
 """
 
 import argparse
 import json
+import os
+import struct
 import sys
 import time
 
 import zenoh
-import os
-if os.environ.get("PROBE_LOG"): zenoh.init_log_from_env_or("debug")
+
+# PROBE_LOG=debug (or any zenoh log filter) shows why a session was refused.
+if os.environ.get("PROBE_LOG"):
+    zenoh.init_log_from_env_or(os.environ["PROBE_LOG"])
 
 
 def config(args, mode="client"):
@@ -40,6 +55,13 @@ def config(args, mode="client"):
     return conf
 
 
+def ready(args):
+    """Tells the caller (--ready FILE) that the subscriptions are declared."""
+    if args.ready:
+        with open(args.ready, "w") as f:
+            f.write("ready\n")
+
+
 def cmd_sub(args):
     session = zenoh.open(config(args))
     counts = {k: 0 for k in args.key}
@@ -55,6 +77,7 @@ def cmd_sub(args):
                 if len(parts) == 3:
                     trace.append(f"{k} {parts[1]} {parts[2]} {now:.6f}")
         subs.append(session.declare_subscriber(k, handler))
+    ready(args)
     time.sleep(args.seconds)
     print(json.dumps(counts))
     if args.trace:
@@ -77,6 +100,210 @@ def cmd_pub(args):
     session.close()
 
 
+# ---- protobuf wire format (just enough to read the services' messages) --------------------
+# Field numbers are the wire contract's (proto/teleop/v1): Header {seq 1, stamp_ns 2,
+# source_id 3}; field 1 of every cross-host message is its Header.
+
+
+def _varint(buf, i):
+    shift = value = 0
+    while True:
+        b = buf[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value, i
+        shift += 7
+
+
+def wire_fields(buf):
+    """{field number: [values]}: varints as int, fixed64 as float (every fixed64 field of the
+    contract is a double), fixed32 as float, length-delimited as bytes."""
+    out = {}
+    i = 0
+    while i < len(buf):
+        tag, i = _varint(buf, i)
+        number, wtype = tag >> 3, tag & 7
+        if wtype == 0:
+            v, i = _varint(buf, i)
+        elif wtype == 1:
+            (v,) = struct.unpack_from("<d", buf, i)
+            i += 8
+        elif wtype == 2:
+            n, i = _varint(buf, i)
+            v = bytes(buf[i : i + n])
+            i += n
+        elif wtype == 5:
+            (v,) = struct.unpack_from("<f", buf, i)
+            i += 4
+        else:
+            raise ValueError(f"wire type {wtype}")
+        out.setdefault(number, []).append(v)
+    return out
+
+
+def packed_doubles(fields, number):
+    vals = []
+    for v in fields.get(number, []):
+        if isinstance(v, bytes):
+            vals.extend(struct.unpack(f"<{len(v) // 8}d", v))
+        else:
+            vals.append(v)
+    return vals
+
+
+def decode(payload):
+    f = wire_fields(payload)
+    row = {}
+    if f.get(1) and isinstance(f[1][0], bytes):
+        h = wire_fields(f[1][0])
+        row["seq"] = h.get(1, [0])[0]
+        row["stamp_ns"] = h.get(2, [0])[0]
+        row["source"] = h.get(3, [b""])[0].decode(errors="replace")
+    for number, vals in f.items():
+        if number == 1:
+            continue
+        v = vals[0]
+        text = isinstance(v, bytes) and v.isascii() and v.decode().isprintable()
+        row[f"f{number}"] = v.decode() if text else v
+        if isinstance(v, bytes) and len(v) % 8 == 0:
+            row[f"d{number}"] = packed_doubles(f, number)
+    for k, v in list(row.items()):
+        if isinstance(v, bytes):
+            row[k] = v.hex()
+    return row
+
+
+def _varint_bytes(v):
+    out = bytearray()
+    while True:
+        b = v & 0x7F
+        v >>= 7
+        if v:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def _len_field(number, data):
+    return _varint_bytes(number << 3 | 2) + _varint_bytes(len(data)) + data
+
+
+def finger_forces(seq, newton, source):
+    header = _header(seq, source)
+    forces = struct.pack("<4d", newton, newton, newton, newton)
+    contact = bytes([1, 1, 1, 1])
+    return _len_field(1, header) + _len_field(2, forces) + _len_field(3, contact)
+
+
+def _double_field(number, v):
+    return _varint_bytes(number << 3 | 1) + struct.pack("<d", v)
+
+
+def _header(seq, source):
+    return (
+        _varint_bytes(1 << 3) + _varint_bytes(seq)
+        + _varint_bytes(2 << 3) + _varint_bytes(time.time_ns())
+        + _len_field(3, source.encode())
+    )
+
+
+def arm_command(seq, pose_bytes, source, enable=True):
+    return (
+        _len_field(1, _header(seq, source))
+        + _len_field(2, pose_bytes)
+        + (_varint_bytes(3 << 3) + b"\x01" if enable else b"")
+    )
+
+
+ARM_STOPPED = 5
+
+
+def cmd_operator(args):
+    """After a fault (a driver disconnection, as a starved controller causes) arm control
+    moves only after the dead-man was released and pressed again; an operator does that when
+    the arm stays stopped although it gets commands. So does this probe, after 1 s of it,
+    and it logs each re-enable (stderr) so that the test can tell them from recoveries."""
+    session = zenoh.open(config(args))
+    arm = {}
+
+    def on_state(sample):
+        f = wire_fields(bytes(sample.payload.to_bytes()))
+        if "pose" not in arm and f.get(5) and isinstance(f[5][0], bytes):
+            arm["pose"] = f[5][0]
+        mode = f.get(7, [0])[0]
+        age_s = f.get(13, [-1.0])[0]
+        now = time.monotonic()
+        if mode == ARM_STOPPED and 0 <= age_s < 0.1:
+            arm.setdefault("stopped_since", now)
+        else:
+            arm.pop("stopped_since", None)
+
+    sub = session.declare_subscriber("teleop/follower/arm/state", on_state)
+    pub = session.declare_publisher("teleop/leader/operator/arm_cmd")
+    seq = 0
+    released_until = 0.0
+    end = time.monotonic() + args.seconds
+    while time.monotonic() < end:
+        now = time.monotonic()
+        since = arm.get("stopped_since")
+        if since is not None and now - since > 1.0 and now > released_until + 1.0:
+            released_until = now + 0.1
+            arm.pop("stopped_since", None)
+            print(f"re-enable at {time.time():.6f}", file=sys.stderr, flush=True)
+        if "pose" in arm:
+            seq += 1
+            pub.put(arm_command(seq, arm["pose"], "leader/operator", enable=now >= released_until))
+        time.sleep(args.period_ms / 1000.0)
+    print(json.dumps({"sent": seq}))
+    sub.undeclare()
+    session.close()
+
+
+def cmd_watch(args):
+    session = zenoh.open(config(args))
+    counts = {k: 0 for k in args.key}
+    rows = []
+    subs = []
+    for k in args.key:
+        def handler(sample, k=k):
+            now = time.time()
+            payload = bytes(sample.payload.to_bytes())
+            if payload.startswith(b"probe:"):
+                return
+            try:
+                row = decode(payload)
+            except (ValueError, IndexError, struct.error) as e:
+                row = {"error": str(e)}
+            row["key"] = str(sample.key_expr)
+            row["t"] = now
+            counts[k] += 1
+            rows.append(row)
+        subs.append(session.declare_subscriber(k, handler))
+    ready(args)
+    time.sleep(args.seconds)
+    session.close()
+    with open(args.out, "w") as f:
+        for row in rows:
+            f.write(json.dumps(row) + "\n")
+    print(json.dumps(counts))
+
+
+def cmd_forces(args):
+    session = zenoh.open(config(args))
+    pubs = [session.declare_publisher(k) for k in args.key]
+    seq = 0
+    end = time.monotonic() + args.seconds
+    while time.monotonic() < end:
+        seq += 1
+        for p in pubs:
+            p.put(finger_forces(seq, args.newton, args.source))
+        time.sleep(args.period_ms / 1000.0)
+    print(json.dumps({"sent": seq}))
+    session.close()
+
+
 def cmd_open(args):
     try:
         session = zenoh.open(config(args))
@@ -90,21 +317,33 @@ def cmd_open(args):
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("command", choices=["sub", "pub", "open"])
+    p.add_argument("command", choices=["sub", "pub", "open", "watch", "forces", "operator"])
     p.add_argument("--connect", action="append", required=True)
     p.add_argument("--key", action="append", default=[])
     p.add_argument("--seconds", type=float, default=5.0)
     p.add_argument("--timeout-ms", type=int, default=5000)
-    p.add_argument("--period-ms", type=float, default=50.0)
+    p.add_argument("--period-ms", type=float)
     p.add_argument("--trace")
     p.add_argument("--ca")
     p.add_argument("--cert")
     p.add_argument("--key-file")
+    p.add_argument("--out")
+    p.add_argument("--ready")
+    p.add_argument("--newton", type=float, default=2.0)
+    p.add_argument("--source", default="follower/tactile")
     args = p.parse_args()
+    if args.period_ms is None:
+        args.period_ms = 4.0 if args.command == "operator" else 50.0
     if args.command == "sub":
         cmd_sub(args)
     elif args.command == "pub":
         cmd_pub(args)
+    elif args.command == "watch":
+        cmd_watch(args)
+    elif args.command == "forces":
+        cmd_forces(args)
+    elif args.command == "operator":
+        cmd_operator(args)
     else:
         return cmd_open(args)
     return 0

@@ -17,6 +17,23 @@
 #   acl       a leader-side client publishing on a follower feedback key is not delivered;
 #             subscribing the twin's ground truth (exact key or wildcard) gets nothing, while
 #             the follower's own subscriber does get it
+#   hold      during the same blackhole the follower's arm (arm control on the twin) goes from
+#             following to holding within 60 ms of its last command (its watchdog, on the
+#             controller's clock, from its arm state), and takes the leader's commands again
+#             within 3 s of the link's return
+#   fade      the leader's rendered finger forces fade out during the cut (a ramp to zero,
+#             announced by a link-degraded haptic event) and come back after it
+#   recorded  after the run (sites stopped with SIGTERM), each site's recordings hold every
+#             message of its own streams and every reliable (bulk) stream of the other site
+#             without a sequence gap; the losses of the latest-wins streams that crossed the
+#             cut link are reported
+#
+# The leader's operator here is a probe with the dead-man held (the simulated devices have
+# nobody at the handle): it streams arm commands at 250 Hz from the leader namespace (and
+# re-enables, as an operator would, if arm control stays latched after a driver fault; none
+# may happen around the cut); the leader site runs every other service of its configuration. A probe on the follower stands
+# in for the fingertip force stream (the twin configuration has no tactile driver), so the
+# leader has forces to render and to fade.
 #
 # Run as root (network namespaces):  tests/multihost/run.sh
 # Environment:
@@ -24,7 +41,8 @@
 #                       built with `cargo build -p teleop` when missing)
 #   MULTIHOST_TOOLS     where the proxy and the Python probes' venv are installed
 #                       (default: <target>/multihost-tools)
-#   LEADER_CONFIG / FOLLOWER_CONFIG   the sites' teleop.toml (default: deploy/<site>/teleop.toml)
+#   LEADER_CONFIG / FOLLOWER_CONFIG   the sites' configuration (default:
+#                       deploy/leader/teleop.toml, deploy/follower/teleop-twin.toml)
 #   MULTIHOST_KEEP=1    keep the work directory (logs) after the run
 set -uo pipefail
 
@@ -34,7 +52,7 @@ TARGET="${CARGO_TARGET_DIR:-$ROOT/target}"
 TOOLS="${MULTIHOST_TOOLS:-$TARGET/multihost-tools}"
 TELEOP="${TELEOP:-$TARGET/debug/teleop}"
 LEADER_CONFIG="${LEADER_CONFIG:-$ROOT/deploy/leader/teleop.toml}"
-FOLLOWER_CONFIG="${FOLLOWER_CONFIG:-$ROOT/deploy/follower/teleop.toml}"
+FOLLOWER_CONFIG="${FOLLOWER_CONFIG:-$ROOT/deploy/follower/teleop-twin.toml}"
 
 if [[ $(id -u) != 0 ]]; then
   echo "multihost: needs root (ip netns)" >&2
@@ -49,9 +67,16 @@ VETH_F="tmhf$ID"
 IP_L=10.231.0.1
 IP_F=10.231.0.2
 PROXY_PORT=7449
+# How long the arm and haptics watchers run: the cut starts ~3 s in, and the leader's
+# feedback returns only after the monitor's loss window (10 s) has cleared after the cut.
+WATCH_S=24
+WATCH_PIDS=()
+T_CUT=""
+T_BACK=""
 CONTROL_PORT=7450
 WORK="$(mktemp -d -t teleop-multihost.XXXXXX)"
 PIDS=()
+NAMES=()
 PASSED=0
 FAILED=0
 
@@ -73,12 +98,41 @@ in_l() { ip netns exec "$NS_L" "$@"; }
 in_f() { ip netns exec "$NS_F" "$@"; }
 
 # Starts a process in the background, its output in $WORK/<name>.log; remembers its pid.
+# From $WORK, so that a core dump (MULTIHOST_CORES=1) lands there, not in the repository.
 start() {
   local name="$1"
   shift
-  "$@" >"$WORK/$name.log" 2>&1 &
+  (
+    cd "$WORK" || exit 1
+    [[ "${MULTIHOST_CORES:-0}" == 1 ]] && ulimit -c unlimited
+    exec "$@"
+  ) >"$WORK/$name.log" 2>&1 &
   PIDS+=("$!")
+  NAMES+=("$name")
   eval "PID_${name//-/_}=$!"
+}
+
+# Names every started process that is gone, with how it ended (a signal shows as 128+N),
+# once per process. Called between the checks: a check that fails because a router died
+# says so.
+DEAD_REPORTED=" "
+report_dead() {
+  local i pid name status
+  for i in "${!PIDS[@]}"; do
+    pid=${PIDS[$i]}
+    name=${NAMES[$i]}
+    [[ "$DEAD_REPORTED" == *" $pid "* ]] && continue
+    if ! alive "$pid"; then
+      wait "$pid" 2>/dev/null
+      status=$?
+      DEAD_REPORTED+="$pid "
+      if [[ $status -gt 128 ]]; then
+        log "PROCESS DIED: $name (pid $pid) by signal $(kill -l $((status - 128)) 2>/dev/null || echo $((status - 128))) (status $status)"
+      else
+        log "PROCESS EXITED: $name (pid $pid) with status $status"
+      fi
+    fi
+  done
 }
 
 alive() { kill -0 "$1" 2>/dev/null; }
@@ -129,8 +183,13 @@ setup_sites() {
   sleep 2
   # Each site's services run from their site's folder (relative paths such as the recorder's
   # output directory land there).
-  start site-leader ip netns exec "$NS_L" sh -c "cd '$WORK/leader' && exec '$TELEOP' up --site leader --config '$LEADER_CONFIG'"
-  start site-follower ip netns exec "$NS_F" sh -c "cd '$WORK/follower' && exec '$TELEOP' up --site follower --config '$FOLLOWER_CONFIG'"
+  # The leader's services less the operator mapping: the operator probe stands in for it
+  # (see above); everything else of the file is unchanged.
+  sed 's/"operator", *//; s/, *"operator"//' "$LEADER_CONFIG" >"$WORK/leader/teleop.toml" || return 1
+  # Likewise the follower's less the tactile driver, whose place the force probe takes.
+  sed 's/"tactile", *//; s/, *"tactile"//' "$FOLLOWER_CONFIG" >"$WORK/follower/teleop.toml" || return 1
+  start site-leader ip netns exec "$NS_L" sh -c "cd '$WORK/leader' && exec '$TELEOP' up --site leader --config '$WORK/leader/teleop.toml'"
+  start site-follower ip netns exec "$NS_F" sh -c "cd '$WORK/follower' && exec '$TELEOP' up --site follower --config '$WORK/follower/teleop.toml'"
 }
 
 proxy_cmd() {
@@ -140,6 +199,20 @@ proxy_cmd() {
 
 probe_l() { in_l "$PY" "$HERE/probe.py" "$@"; }
 probe_f() { in_f "$PY" "$HERE/probe.py" "$@"; }
+
+# Waits until every named probe has declared its subscriptions (--ready FILE), so that the
+# publishers start only when someone listens (on a loaded machine a Python client takes
+# seconds to start).
+wait_ready() {
+  local f i
+  for f in "$@"; do
+    for i in $(seq 1 300); do
+      [[ -e "$f" ]] && break
+      sleep 0.1
+    done
+    [[ -e "$f" ]] || log "probe not ready after 30 s: $f"
+  done
+}
 SITE_EP=tcp/127.0.0.1:7447
 
 json_get() { "$PY" -c "import json,sys; print(json.loads(sys.argv[1]).get(sys.argv[2], -1))" "$1" "$2"; }
@@ -160,11 +233,12 @@ degraded() {
 
 # ---- checks --------------------------------------------------------------------------------
 check_flow() {
-  probe_f sub --connect "$SITE_EP" --key teleop/leader/probe/flow --seconds 6 >"$WORK/flow-f.json" 2>>"$WORK/probes.log" &
+  probe_f sub --connect "$SITE_EP" --key teleop/leader/probe/flow --seconds 6 --ready "$WORK/flow-f.ready" >"$WORK/flow-f.json" 2>>"$WORK/probes.log" &
   local s1=$!
-  probe_l sub --connect "$SITE_EP" --key teleop/follower/probe/flow --seconds 6 >"$WORK/flow-l.json" 2>>"$WORK/probes.log" &
+  probe_l sub --connect "$SITE_EP" --key teleop/follower/probe/flow --seconds 6 --ready "$WORK/flow-l.ready" >"$WORK/flow-l.json" 2>>"$WORK/probes.log" &
   local s2=$!
-  sleep 1.5
+  wait_ready "$WORK/flow-f.ready" "$WORK/flow-l.ready"
+  sleep 0.5
   probe_l pub --connect "$SITE_EP" --key teleop/leader/probe/flow --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
   local p1=$!
   probe_f pub --connect "$SITE_EP" --key teleop/follower/probe/flow --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
@@ -205,22 +279,34 @@ check_rtt() {
 check_cut() {
   local trace="$WORK/cut-trace.txt" t_cut t_back
   probe_f sub --connect "$SITE_EP" --key teleop/leader/probe/cut --seconds 14 --trace "$trace" \
-    >"$WORK/cut-f.json" 2>>"$WORK/probes.log" &
+    --ready "$WORK/cut-f.ready" >"$WORK/cut-f.json" 2>>"$WORK/probes.log" &
   local s=$!
-  sleep 1.5
+  # What the follower's arm and the leader's rendering do across the cut (see check_hold
+  # and check_fade), watched from each site's own router.
+  probe_f watch --connect "$SITE_EP" --key teleop/follower/arm/state --key teleop/follower/arm/events \
+    --seconds "$WATCH_S" --out "$WORK/arm.jsonl" --ready "$WORK/arm.ready" >"$WORK/arm-watch.json" 2>>"$WORK/probes.log" &
+  WATCH_PIDS=("$!")
+  probe_l watch --connect "$SITE_EP" --key teleop/leader/haptics/force_cmd --key teleop/leader/devices/events \
+    --seconds "$WATCH_S" --out "$WORK/haptics.jsonl" --ready "$WORK/haptics.ready" >"$WORK/haptics-watch.json" 2>>"$WORK/probes.log" &
+  WATCH_PIDS+=("$!")
+  wait_ready "$WORK/cut-f.ready" "$WORK/arm.ready" "$WORK/haptics.ready"
   probe_l pub --connect "$SITE_EP" --key teleop/leader/probe/cut --seconds 11 --period-ms 10 \
     >/dev/null 2>>"$WORK/probes.log" &
   local p=$!
   sleep 3
   t_cut=$(date +%s.%N)
   log "proxy: $(proxy_cmd blackhole)"
-  sleep 1
-  local during
-  during=$(degraded)
-  sleep 1
+  # The monitor is asked mid-cut in the background: the cut lasts 2 s whatever it takes.
+  (sleep 1 && degraded >"$WORK/degraded-during") &
+  local q=$!
+  sleep 2
   t_back=$(date +%s.%N)
   log "proxy: $(proxy_cmd restore)"
-  wait $p $s
+  T_CUT=$t_cut
+  T_BACK=$t_back
+  wait $p $s $q
+  local during
+  during=$(cat "$WORK/degraded-during" 2>/dev/null)
   local out
   out=$("$PY" - "$trace" "$t_cut" "$t_back" <<'PY'
 import sys
@@ -276,17 +362,24 @@ check_mtls() {
   openssl x509 -req -in "$rogue/client.csr" -CA "$rogue/ca.pem" -CAkey "$rogue/ca.key" -CAcreateserial -days 2 \
     -extfile "$rogue/ext" -out "$rogue/client.pem" 2>/dev/null
   local ca="$WORK/follower/zenoh/certs/ca.pem" tls="tls/$IP_L:7448" r1 r2 r3 r4 r5
+  echo "mtls: a certificate from another CA" >>"$WORK/probes.log"
   probe_f open --connect "$tls" --ca "$ca" --cert "$rogue/client.pem" --key-file "$rogue/client.key" --timeout-ms 3000 >>"$WORK/probes.log" 2>&1
   r1=$?
+  echo "mtls: no certificate" >>"$WORK/probes.log"
   probe_f open --connect "$tls" --ca "$ca" --timeout-ms 3000 >>"$WORK/probes.log" 2>&1
   r2=$?
+  echo "mtls: plain TCP to the inter-site port" >>"$WORK/probes.log"
   probe_f open --connect "tcp/$IP_L:7448" --timeout-ms 3000 >>"$WORK/probes.log" 2>&1
   r3=$?
+  echo "mtls: plain TCP to the site port" >>"$WORK/probes.log"
   probe_f open --connect "tcp/$IP_L:7447" --timeout-ms 3000 >>"$WORK/probes.log" 2>&1
   r4=$?
   # Positive control: the follower's real certificate is accepted by the same listener.
+  # (A longer time-out: on a loaded machine the handshake of a starting Python client can
+  # take seconds; a refusal is immediate whatever the time-out.)
+  echo "mtls: the follower's own certificate" >>"$WORK/probes.log"
   probe_f open --connect "$tls" --ca "$ca" --cert "$WORK/follower/zenoh/certs/router.pem" \
-    --key-file "$WORK/follower/zenoh/certs/router.key" --timeout-ms 3000 >>"$WORK/probes.log" 2>&1
+    --key-file "$WORK/follower/zenoh/certs/router.key" --timeout-ms 10000 >>"$WORK/probes.log" 2>&1
   r5=$?
   if [[ $r1 == 3 && $r2 == 3 && $r5 == 0 ]]; then
     pass "mtls: certificate from another CA refused, no certificate refused, the CA's certificate accepted"
@@ -305,11 +398,12 @@ check_mtls() {
 
 check_acl() {
   local gt=teleop/follower/twin/ground_truth fb=teleop/follower/arm/state ok_l=teleop/leader/probe/acl ok_f=teleop/follower/probe/acl
-  probe_f sub --connect "$SITE_EP" --key "$fb" --key "$ok_l" --key "$gt" --seconds 6 >"$WORK/acl-f.json" 2>>"$WORK/probes.log" &
+  probe_f sub --connect "$SITE_EP" --key "$fb" --key "$ok_l" --key "$gt" --seconds 6 --ready "$WORK/acl-f.ready" >"$WORK/acl-f.json" 2>>"$WORK/probes.log" &
   local s1=$!
-  probe_l sub --connect "$SITE_EP" --key "$gt" --key 'teleop/follower/**' --key "$ok_f" --seconds 6 >"$WORK/acl-l.json" 2>>"$WORK/probes.log" &
+  probe_l sub --connect "$SITE_EP" --key "$gt" --key 'teleop/follower/**' --key "$ok_f" --seconds 6 --ready "$WORK/acl-l.ready" >"$WORK/acl-l.json" 2>>"$WORK/probes.log" &
   local s2=$!
-  sleep 1.5
+  wait_ready "$WORK/acl-f.ready" "$WORK/acl-l.ready"
+  sleep 0.5
   probe_l pub --connect "$SITE_EP" --key "$fb" --key "$ok_l" --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
   local p1=$!
   probe_f pub --connect "$SITE_EP" --key "$gt" --key "$ok_f" --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
@@ -339,6 +433,173 @@ check_acl() {
   fi
 }
 
+# Waits for the arm and haptics watchers of the cut (they outlast it).
+wait_watchers() {
+  [[ ${#WATCH_PIDS[@]} -gt 0 ]] && wait "${WATCH_PIDS[@]}"
+  WATCH_PIDS=()
+}
+
+check_hold() {
+  wait_watchers
+  if [[ -z "$T_CUT" || ! -s "$WORK/arm.jsonl" ]]; then
+    fail "hold: no arm state watched across the cut (see probes.log, site-follower.log)"
+    return
+  fi
+  local out
+  out=$("$PY" - "$WORK/arm.jsonl" "$T_CUT" "$T_BACK" "$WORK/operator.log" <<'PY'
+import json, sys
+path, t_cut, t_back, operator_log = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
+reenables = [float(l.split()[-1]) for l in open(operator_log) if l.startswith("re-enable at ")]
+reenabled_across = sum(1 for t in reenables if t_cut <= t <= t_back + 3.0)
+RUNNING, HOLDING, STOPPED = 3, 4, 5
+rows = [json.loads(l) for l in open(path) if l.strip()]
+states = sorted((r for r in rows if r.get("key", "").endswith("/arm/state")), key=lambda r: r["t"])
+events = [r for r in rows if r.get("key", "").endswith("/arm/events")]
+mode = lambda r: r.get("f7", 0)
+age_ms = lambda r: 1e3 * r.get("f13", 0.0)
+before = [r for r in states if t_cut - 1.0 <= r["t"] <= t_cut]
+running_before = sum(1 for r in before if mode(r) == RUNNING)
+# The first state after the cut that no longer follows: its command age is the watchdog's
+# reaction on the controller's clock (the age of the last command it had).
+first_hold = next((r for r in states if r["t"] > t_cut and mode(r) in (HOLDING, STOPPED)), None)
+hold_ms = age_ms(first_hold) if first_hold else -1.0
+hold_at = first_hold["t"] - t_cut if first_hold else -1.0
+stopped = any(mode(r) == STOPPED for r in states if t_cut < r["t"] < t_back + 0.5)
+back = next((r for r in states if r["t"] > t_back and mode(r) == RUNNING), None)
+recovery = back["t"] - t_back if back else -1.0
+rejected = [r.get("f14", 0) for r in states]
+stale = (max(rejected) - min(rejected)) if rejected else 0
+kinds = {}
+for e in events:
+    if t_cut - 0.5 < e["t"] < t_back + 5:
+        kinds[e.get("f2", 0)] = kinds.get(e.get("f2", 0), 0) + 1
+hold_event = next((e.get("f3", "") for e in events if e.get("f2") == 6 and e["t"] > t_cut), "")
+print(json.dumps({"states": len(states), "running_before": running_before, "before": len(before),
+                  "hold_ms": round(hold_ms, 1), "hold_at_s": round(hold_at, 3), "stopped": stopped,
+                  "recovery_s": round(recovery, 3), "rejected": stale, "event_kinds": kinds,
+                  "hold_event": hold_event, "reenables": len(reenables), "reenabled_across": reenabled_across}))
+PY
+)
+  log "arm across the cut: $out"
+  local running_before hold_ms hold_at recovery
+  running_before=$(json_get "$out" running_before)
+  hold_ms=$(json_get "$out" hold_ms)
+  hold_at=$(json_get "$out" hold_at_s)
+  recovery=$(json_get "$out" recovery_s)
+  if [[ "$running_before" -gt 0 ]] && awk -v h="$hold_ms" -v a="$hold_at" 'BEGIN { exit !(h > 0 && h <= 60 && a >= 0 && a <= 1.0) }'; then
+    pass "hold: the arm followed the leader until the cut and held ${hold_ms} ms after its last command (bound 60 ms; watchdog 50 ms, controller clock)"
+  else
+    fail "hold: following before the cut: $running_before states; first hold ${hold_ms} ms after the last command (bound 60 ms), ${hold_at} s after the cut"
+  fi
+  # "On its own": the operator did not release and press the dead-man around the cut.
+  if [[ "$(json_get "$out" reenabled_across)" == 0 ]] && awk -v r="$recovery" 'BEGIN { exit !(r >= 0 && r <= 3.0) }'; then
+    pass "hold: the arm follows the leader's commands again ${recovery} s after the link's return (bound 3 s), no restart"
+  else
+    fail "hold: the arm did not follow again by itself within 3 s of the link's return (${recovery} s; re-enables around the cut: $(json_get "$out" reenabled_across))"
+  fi
+}
+
+check_fade() {
+  wait_watchers
+  if [[ -z "$T_CUT" || ! -s "$WORK/haptics.jsonl" ]]; then
+    fail "fade: no force commands watched across the cut (see probes.log, site-leader.log)"
+    return
+  fi
+  local out
+  out=$("$PY" - "$WORK/haptics.jsonl" "$T_CUT" "$T_BACK" <<'PY'
+import json, statistics, sys
+path, t_cut, t_back = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+rows = [json.loads(l) for l in open(path) if l.strip()]
+cmds = sorted((r for r in rows if r.get("key", "").endswith("/force_cmd")), key=lambda r: r["t"])
+events = [r for r in rows if r.get("key", "").endswith("/devices/events")]
+force = lambda r: max(r.get("d3", [0.0]) or [0.0])
+pre = [force(r) for r in cmds if t_cut - 1.0 <= r["t"] <= t_cut]
+level = statistics.median(pre) if pre else 0.0
+cut = [r for r in cmds if t_cut <= r["t"] <= t_back]
+# A fade is a ramp: no single command drops by more than half the level it started from.
+steps = [force(a) - force(b) for a, b in zip(cut, cut[1:])]
+max_drop = max(steps) if steps else 0.0
+zero_at = next((r["t"] - t_cut for r in cut if force(r) < 0.01 * max(level, 1e-9)), -1.0)
+late = [force(r) for r in cmds if t_cut + 1.0 <= r["t"] <= t_back]
+residual = max(late) if late else 1e9  # nothing rendered: not a fade
+back = next((r["t"] - t_back for r in cmds if r["t"] > t_back and force(r) > 0.9 * level), -1.0)
+degraded = next((e["t"] - t_cut for e in events if e.get("f2") == 8 and e["t"] > t_cut), -1.0)
+recovered = next((e["t"] - t_back for e in events if e.get("f2") == 9 and e["t"] > t_back), -1.0)
+print(json.dumps({"commands": len(cmds), "level_n": round(level, 3), "max_drop_n": round(max_drop, 4),
+                  "zero_after_s": round(zero_at, 3), "residual_n": residual, "back_after_s": round(back, 3),
+                  "degraded_event_s": round(degraded, 3), "recovered_event_s": round(recovered, 3)}))
+PY
+)
+  log "leader rendering across the cut: $out"
+  local level max_drop zero residual back ev_deg ev_rec
+  level=$(json_get "$out" level_n)
+  max_drop=$(json_get "$out" max_drop_n)
+  zero=$(json_get "$out" zero_after_s)
+  residual=$(json_get "$out" residual_n)
+  back=$(json_get "$out" back_after_s)
+  ev_deg=$(json_get "$out" degraded_event_s)
+  ev_rec=$(json_get "$out" recovered_event_s)
+  if awk -v l="$level" -v d="$max_drop" -v z="$zero" -v r="$residual" -v e="$ev_deg" \
+    'BEGIN { exit !(l > 0.2 && d < 0.5 * l && z >= 0 && z <= 1.0 && r < 0.01 * l && e >= 0 && e <= 2.0) }'; then
+    pass "fade: finger forces ${level} N faded to zero ${zero} s into the cut (largest step ${max_drop} N: a ramp), link-degraded event at +${ev_deg} s"
+  else
+    fail "fade: level ${level} N (expected > 0.2), largest step ${max_drop} N (expected < half), zero after ${zero} s (≤ 1), residual ${residual} N, degraded event at ${ev_deg} s"
+  fi
+  if awk -v b="$back" -v e="$ev_rec" 'BEGIN { exit !(b >= 0 && e >= 0) }'; then
+    pass "fade: feedback back by itself ${back} s after the link's return (link-recovered event at +${ev_rec} s; the monitor's loss window is 10 s)"
+  else
+    fail "fade: feedback not back within the watch ($(( WATCH_S )) s): back after ${back} s, recovered event ${ev_rec} s"
+  fi
+}
+
+# Stops both sites as an operator would (SIGTERM: the recorders close their files), then
+# reads every recording for sequence gaps.
+check_recorded() {
+  local p i
+  report_dead
+  for p in "$PID_site_leader" "$PID_site_follower"; do kill -TERM "$p" 2>/dev/null; done
+  for i in $(seq 1 150); do
+    alive "$PID_site_leader" || alive "$PID_site_follower" || break
+    sleep 0.2
+  done
+  DEAD_REPORTED+="$PID_site_leader $PID_site_follower "
+  local out
+  out=$("$PY" "$HERE/recgaps.py" "$WORK/leader/recordings" "$WORK/follower/recordings" 2>>"$WORK/probes.log")
+  echo "$out" >"$WORK/recorded.json"
+  local verdict
+  verdict=$("$PY" - "$out" <<'PY'
+import json, sys
+out = json.loads(sys.argv[1])
+lost_own = lost_bulk = lost_other = n = 0
+detail = []
+for d, rec in out.items():
+    site = "leader" if d.rstrip("/").endswith("leader/recordings") else "follower"
+    for topic, st in rec["streams"].items():
+        n += st["messages"]
+        if st["site"] == site:
+            lost_own += st["missing"]
+            if st["missing"]:
+                detail.append(f"{site}:{topic} -{st['missing']}")
+        elif st["qos"] == "bulk":
+            lost_bulk += st["missing"]
+            if st["missing"]:
+                detail.append(f"{site}:{topic} -{st['missing']}")
+        else:
+            lost_other += st["missing"]
+files = sum(r["files"] for r in out.values())
+print(files, n, lost_own, lost_bulk, lost_other, " ".join(detail) or "-")
+PY
+)
+  local files n lost_own lost_bulk lost_other detail
+  read -r files n lost_own lost_bulk lost_other detail <<<"$verdict"
+  log "recordings: $files files, $n messages; missing: own streams $lost_own, other site's bulk $lost_bulk, other site's latest-wins $lost_other ($detail)"
+  if [[ "${files:-0}" -ge 2 && "${n:-0}" -gt 1000 && "$lost_own" == 0 && "$lost_bulk" == 0 ]]; then
+    pass "recorded: $n messages in $files recordings, no sequence gap in either site's own streams nor in the other site's bulk streams across the cut (latest-wins streams that crossed it: $lost_other dropped by design)"
+  else
+    fail "recorded: $files files, $n messages; gaps: own streams $lost_own, other site's bulk $lost_bulk ($detail)"
+  fi
+}
+
 # ---- main ----------------------------------------------------------------------------------
 main() {
   setup_tools || { fail "setup: tools"; return; }
@@ -353,11 +614,17 @@ main() {
   for p in "$PID_proxy" "$PID_router_leader" "$PID_router_follower" "$PID_site_leader" "$PID_site_follower"; do
     alive "$p" || { fail "setup: a process exited early (see $WORK/*.log)"; tail -n 20 "$WORK"/*.log; return; }
   done
-  check_flow
-  check_rtt
-  check_cut
-  check_mtls
-  check_acl
+  # The stand-ins of the operator (dead-man held) and of the fingertip forces, for the
+  # whole run.
+  start operator ip netns exec "$NS_L" "$PY" "$HERE/probe.py" operator --connect "$SITE_EP" --seconds 100000
+  start forces ip netns exec "$NS_F" "$PY" "$HERE/probe.py" forces --connect "$SITE_EP" \
+    --key teleop/follower/tactile/finger_forces --seconds 100000 --period-ms 10 --newton 2.0
+  local check
+  for check in check_flow check_rtt check_cut check_hold check_fade check_mtls check_acl check_recorded; do
+    report_dead
+    "$check"
+  done
+  report_dead
 }
 
 main
