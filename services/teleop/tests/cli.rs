@@ -63,7 +63,7 @@ fn wait_exit(child: &mut Child) -> std::process::ExitStatus {
 #[test]
 fn demo_runs_for_a_duration_and_exits_cleanly() {
     let mut child = teleop()
-        .args(["demo", "--no-trial", "--duration", "3", "--status-period", "1"])
+        .args(["demo", "--vr-listen", "127.0.0.1:0", "--no-trial", "--duration", "3", "--status-period", "1"])
         .stdout(Stdio::piped())
         .spawn()
         .expect("spawn");
@@ -79,7 +79,11 @@ fn demo_runs_for_a_duration_and_exits_cleanly() {
 #[cfg(unix)]
 #[test]
 fn demo_stops_cleanly_on_ctrl_c() {
-    let mut child = teleop().args(["demo", "--no-trial"]).stdout(Stdio::piped()).spawn().expect("spawn");
+    let mut child = teleop()
+        .args(["demo", "--vr-listen", "127.0.0.1:0", "--no-trial"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("spawn");
     let rx = lines_of(&mut child);
     let mut seen = Vec::new();
     wait_for_line(&rx, "watch it", &mut seen);
@@ -91,7 +95,11 @@ fn demo_stops_cleanly_on_ctrl_c() {
 
 #[test]
 fn latency_prints_a_table_of_a_running_system() {
-    let mut demo = teleop().args(["demo", "--no-trial"]).stdout(Stdio::piped()).spawn().expect("spawn");
+    let mut demo = teleop()
+        .args(["demo", "--vr-listen", "127.0.0.1:0", "--no-trial"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("spawn");
     let rx = lines_of(&mut demo);
     let mut seen = Vec::new();
     wait_for_line(&rx, "watch it", &mut seen);
@@ -124,7 +132,18 @@ fn demo_runs_a_trial_prints_its_scores_and_writes_the_trials_file() {
     let dir = tempfile::tempdir().expect("tempdir");
     let mut child = teleop()
         .current_dir(dir.path())
-        .args(["demo", "--object", "O3", "--trial-speed", "0", "--exit-after-trial", "--status-period", "30"])
+        .args([
+            "demo",
+            "--vr-listen",
+            "127.0.0.1:0",
+            "--object",
+            "O3",
+            "--trial-speed",
+            "0",
+            "--exit-after-trial",
+            "--status-period",
+            "30",
+        ])
         .stdout(Stdio::piped())
         .spawn()
         .expect("spawn");
