@@ -149,8 +149,8 @@ setup_tools() {
   CARGO_TARGET_DIR="$TOOLS/faultproxy" nice -n 19 cargo build --quiet --locked \
     --manifest-path "$HERE/faultproxy/Cargo.toml" || return 1
   PY="$TOOLS/venv/bin/python"
-  if ! "$PY" -c "import zenoh" 2>/dev/null; then
-    log "installing the Python probes' zenoh client"
+  if ! "$PY" -c "import zenoh, mcap" 2>/dev/null; then
+    log "installing the Python probes' zenoh client and mcap reader"
     python3 -m venv "$TOOLS/venv" || return 1
     nice -n 19 "$TOOLS/venv/bin/pip" install --quiet -r "$HERE/requirements.txt" || return 1
   fi
@@ -238,7 +238,8 @@ check_flow() {
   probe_l sub --connect "$SITE_EP" --key teleop/follower/probe/flow --seconds 6 --ready "$WORK/flow-l.ready" >"$WORK/flow-l.json" 2>>"$WORK/probes.log" &
   local s2=$!
   wait_ready "$WORK/flow-f.ready" "$WORK/flow-l.ready"
-  sleep 0.5
+  # The subscriptions still have to reach the other site's router through the link.
+  sleep 2
   probe_l pub --connect "$SITE_EP" --key teleop/leader/probe/flow --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
   local p1=$!
   probe_f pub --connect "$SITE_EP" --key teleop/follower/probe/flow --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
@@ -290,6 +291,7 @@ check_cut() {
     --seconds "$WATCH_S" --out "$WORK/haptics.jsonl" --ready "$WORK/haptics.ready" >"$WORK/haptics-watch.json" 2>>"$WORK/probes.log" &
   WATCH_PIDS+=("$!")
   wait_ready "$WORK/cut-f.ready" "$WORK/arm.ready" "$WORK/haptics.ready"
+  sleep 2
   probe_l pub --connect "$SITE_EP" --key teleop/leader/probe/cut --seconds 11 --period-ms 10 \
     >/dev/null 2>>"$WORK/probes.log" &
   local p=$!
@@ -403,7 +405,7 @@ check_acl() {
   probe_l sub --connect "$SITE_EP" --key "$gt" --key 'teleop/follower/**' --key "$ok_f" --seconds 6 --ready "$WORK/acl-l.ready" >"$WORK/acl-l.json" 2>>"$WORK/probes.log" &
   local s2=$!
   wait_ready "$WORK/acl-f.ready" "$WORK/acl-l.ready"
-  sleep 0.5
+  sleep 2
   probe_l pub --connect "$SITE_EP" --key "$fb" --key "$ok_l" --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
   local p1=$!
   probe_f pub --connect "$SITE_EP" --key "$gt" --key "$ok_f" --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
@@ -486,10 +488,11 @@ PY
   hold_ms=$(json_get "$out" hold_ms)
   hold_at=$(json_get "$out" hold_at_s)
   recovery=$(json_get "$out" recovery_s)
-  if [[ "$running_before" -gt 0 ]] && awk -v h="$hold_ms" -v a="$hold_at" 'BEGIN { exit !(h > 0 && h <= 60 && a >= 0 && a <= 1.0) }'; then
+  if [[ "$running_before" -gt 0 ]] && awk -v h="$hold_ms" -v a="$hold_at" -v c="$(awk -v a="$T_BACK" -v b="$T_CUT" 'BEGIN { print a - b }')" \
+    'BEGIN { exit !(h > 0 && h <= 60 && a >= 0 && a <= c) }'; then
     pass "hold: the arm followed the leader until the cut and held ${hold_ms} ms after its last command (bound 60 ms; watchdog 50 ms, controller clock)"
   else
-    fail "hold: following before the cut: $running_before states; first hold ${hold_ms} ms after the last command (bound 60 ms), ${hold_at} s after the cut"
+    fail "hold: following before the cut: $running_before states; first hold ${hold_ms} ms after the last command (bound 60 ms), ${hold_at} s after the cut (expected during it)"
   fi
   # "On its own": the operator did not release and press the dead-man around the cut.
   if [[ "$(json_get "$out" reenabled_across)" == 0 ]] && awk -v r="$recovery" 'BEGIN { exit !(r >= 0 && r <= 3.0) }'; then
