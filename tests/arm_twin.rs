@@ -236,8 +236,14 @@ fn max_abs_diff(a: &[f64; 6], b: &[f64; 6]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
 
+/// Each test here runs a 1 kHz twin, its UR controller emulation, the driver and arm control:
+/// one at a time, so that on a 2-core machine each keeps real time (run side by side they
+/// starve each other's servo streams, which is a property of the machine, not of the code).
+static ONE_RIG_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 3)]
 async fn target_pose_stream_moves_the_tcp_along_the_path() {
+    let _one_at_a_time = ONE_RIG_AT_A_TIME.lock().await;
     let rig = Rig::new("127.0.0.71", |_| {}).await;
     let start = rig.hand();
     let d = Vector3::new(0.10, 0.06, -0.05);
@@ -268,6 +274,7 @@ async fn target_pose_stream_moves_the_tcp_along_the_path() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 3)]
 async fn watchdog_holds_stops_and_resumes_only_on_a_fresh_enabled_command() {
+    let _one_at_a_time = ONE_RIG_AT_A_TIME.lock().await;
     let rig = Rig::new("127.0.0.72", |_| {}).await;
     let start = rig.hand();
     let v = Vector3::new(0.08, 0.0, 0.0);
@@ -348,6 +355,7 @@ async fn watchdog_holds_stops_and_resumes_only_on_a_fresh_enabled_command() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 3)]
 async fn unsafe_commands_are_clamped_refused_counted_and_never_reach_the_driver() {
+    let _one_at_a_time = ONE_RIG_AT_A_TIME.lock().await;
     let mut box_max_x = 0.0;
     let rig = Rig::new("127.0.0.73", |cfg| {
         // The box's +x face 2 cm ahead of the start.
@@ -418,6 +426,7 @@ async fn unsafe_commands_are_clamped_refused_counted_and_never_reach_the_driver(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 3)]
 async fn rtde_loss_and_protective_stop_reach_the_leader_and_latch_the_arm() {
+    let _one_at_a_time = ONE_RIG_AT_A_TIME.lock().await;
     let mut rig = Rig::new("127.0.0.74", |_| {}).await;
     let start = rig.hand();
     let goal = shifted(&start, Vector3::new(0.0, 0.02, 0.0));
