@@ -229,7 +229,13 @@ def cmd_operator(args):
     arm = {}
 
     def on_state(sample):
-        f = wire_fields(bytes(sample.payload.to_bytes()))
+        payload = bytes(sample.payload.to_bytes())
+        if payload.startswith(b"probe:"):
+            return  # another probe's forged put (the access-control check), not a state
+        try:
+            f = wire_fields(payload)
+        except (ValueError, IndexError, struct.error):
+            return
         if "pose" not in arm and f.get(5) and isinstance(f[5][0], bytes):
             arm["pose"] = f[5][0]
         mode = f.get(7, [0])[0]
