@@ -306,6 +306,7 @@ check_cut() {
   log "proxy: $(proxy_cmd restore)"
   T_CUT=$t_cut
   T_BACK=$t_back
+  echo "$t_cut $t_back" >"$WORK/cut-times"
   wait $p $s $q
   local during
   during=$(cat "$WORK/degraded-during" 2>/dev/null)
@@ -510,22 +511,33 @@ check_fade() {
   fi
   local out
   out=$("$PY" - "$WORK/haptics.jsonl" "$T_CUT" "$T_BACK" <<'PY'
-import json, statistics, sys
+import bisect, json, statistics, sys
 path, t_cut, t_back = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
 rows = [json.loads(l) for l in open(path) if l.strip()]
 cmds = sorted((r for r in rows if r.get("key", "").endswith("/force_cmd")), key=lambda r: r["t"])
 events = [r for r in rows if r.get("key", "").endswith("/devices/events")]
 force = lambda r: max(r.get("d3", [0.0]) or [0.0])
-pre = [force(r) for r in cmds if t_cut - 1.0 <= r["t"] <= t_cut]
+times = [r["t"] for r in cmds]
+forces = [force(r) for r in cmds]
+# The envelope: the largest force commanded in the last 50 ms. Single commands may chatter
+# (the passivity damper acts per cycle when the force stream carries no energy figures);
+# what the operator feels across the cut is the envelope.
+def envelope(t, w=0.05):
+    lo = bisect.bisect_left(times, t - w)
+    hi = bisect.bisect_right(times, t)
+    return max(forces[lo:hi]) if hi > lo else 0.0
+pre = [envelope(t_cut - 1.0 + 0.01 * i) for i in range(100)]
 level = statistics.median(pre) if pre else 0.0
-cut = [r for r in cmds if t_cut <= r["t"] <= t_back]
-# A fade is a ramp: no single command drops by more than half the level it started from.
-steps = [force(a) - force(b) for a, b in zip(cut, cut[1:])]
+grid = [t_cut + 0.01 * i for i in range(int((t_back - t_cut) / 0.01))]
+env = [envelope(t) for t in grid]
+# A fade is a ramp: the envelope never loses more than half the level within 50 ms.
+steps = [a - b for a, b in zip(env, env[5:])]
 max_drop = max(steps) if steps else 0.0
-zero_at = next((r["t"] - t_cut for r in cut if force(r) < 0.01 * max(level, 1e-9)), -1.0)
+zero_at = next((t - t_cut for t, e in zip(grid, env) if e < 0.01 * max(level, 1e-9)), -1.0)
+cut = [r for r in cmds if t_cut <= r["t"] <= t_back]
 late = [force(r) for r in cmds if t_cut + 1.0 <= r["t"] <= t_back]
 residual = max(late) if late else 1e9  # nothing rendered: not a fade
-back = next((r["t"] - t_back for r in cmds if r["t"] > t_back and force(r) > 0.9 * level), -1.0)
+back = next((t - t_back for t in times if t > t_back and envelope(t) > 0.9 * level), -1.0)
 degraded = next((e["t"] - t_cut for e in events if e.get("f2") == 8 and e["t"] > t_cut), -1.0)
 recovered = next((e["t"] - t_back for e in events if e.get("f2") == 9 and e["t"] > t_back), -1.0)
 print(json.dumps({"commands": len(cmds), "level_n": round(level, 3), "max_drop_n": round(max_drop, 4),
@@ -544,9 +556,9 @@ PY
   ev_rec=$(json_get "$out" recovered_event_s)
   if awk -v l="$level" -v d="$max_drop" -v z="$zero" -v r="$residual" -v e="$ev_deg" \
     'BEGIN { exit !(l > 0.2 && d < 0.5 * l && z >= 0 && z <= 1.0 && r < 0.01 * l && e >= 0 && e <= 2.0) }'; then
-    pass "fade: finger forces ${level} N faded to zero ${zero} s into the cut (largest step ${max_drop} N: a ramp), link-degraded event at +${ev_deg} s"
+    pass "fade: finger forces ${level} N faded to zero ${zero} s into the cut (largest 50 ms drop ${max_drop} N: a ramp), link-degraded event at +${ev_deg} s"
   else
-    fail "fade: level ${level} N (expected > 0.2), largest step ${max_drop} N (expected < half), zero after ${zero} s (≤ 1), residual ${residual} N, degraded event at ${ev_deg} s"
+    fail "fade: level ${level} N (expected > 0.2), largest 50 ms drop ${max_drop} N (expected < half: a ramp), zero after ${zero} s (≤ 1), residual ${residual} N, degraded event at ${ev_deg} s"
   fi
   if awk -v b="$back" -v e="$ev_rec" 'BEGIN { exit !(b >= 0 && e >= 0) }'; then
     pass "fade: feedback back by itself ${back} s after the link's return (link-recovered event at +${ev_rec} s; the monitor's loss window is 10 s)"
