@@ -5,7 +5,8 @@ site's services would be, used to show what the routers let through.
   probe.py sub  --connect E --key K [--key K2 ...] --seconds S   -> JSON {key: count} of
                  messages whose payload starts with "probe:" (the services' own traffic on
                  the same keys is not counted)
-                 (--trace F: also one line per message, "key n t_sent t_received", wall clock s)
+                 (--trace F: also one line per message, "key n t_sent t_received", wall clock s;
+                 --ready F: F is written once subscribed; --stop F: ends early once F exists)
   probe.py pub  --connect E --key K [--key K2 ...] --seconds S [--period-ms P]
                  -> puts "probe:<n>:<t_sent>" every P ms (default 50)
   probe.py open --connect E [--ca F --cert F --key-file F] --timeout-ms T
@@ -55,6 +56,16 @@ def config(args, mode="client"):
     return conf
 
 
+def linger(args):
+    """Listens for --seconds, or until the file --stop names exists (the caller's publishers
+    are done), whichever comes first."""
+    end = time.monotonic() + args.seconds
+    while time.monotonic() < end:
+        if args.stop and os.path.exists(args.stop):
+            break
+        time.sleep(0.05)
+
+
 def ready(args):
     """Tells the caller (--ready FILE) that the subscriptions are declared."""
     if args.ready:
@@ -78,7 +89,7 @@ def cmd_sub(args):
                     trace.append(f"{k} {parts[1]} {parts[2]} {now:.6f}")
         subs.append(session.declare_subscriber(k, handler))
     ready(args)
-    time.sleep(args.seconds)
+    linger(args)
     print(json.dumps(counts))
     if args.trace:
         with open(args.trace, "w") as f:
@@ -288,7 +299,7 @@ def cmd_watch(args):
             rows.append(row)
         subs.append(session.declare_subscriber(k, handler))
     ready(args)
-    time.sleep(args.seconds)
+    linger(args)
     session.close()
     with open(args.out, "w") as f:
         for row in rows:
@@ -335,6 +346,7 @@ def main():
     p.add_argument("--key-file")
     p.add_argument("--out")
     p.add_argument("--ready")
+    p.add_argument("--stop")
     p.add_argument("--newton", type=float, default=2.0)
     p.add_argument("--source", default="follower/tactile")
     args = p.parse_args()

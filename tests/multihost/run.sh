@@ -233,25 +233,34 @@ degraded() {
 
 # ---- checks --------------------------------------------------------------------------------
 check_flow() {
-  probe_f sub --connect "$SITE_EP" --key teleop/leader/probe/flow --seconds 6 --ready "$WORK/flow-f.ready" >"$WORK/flow-f.json" 2>>"$WORK/probes.log" &
+  probe_f sub --connect "$SITE_EP" --key teleop/leader/probe/flow --seconds 60 --ready "$WORK/flow-f.ready" \
+    --stop "$WORK/flow.stop" >"$WORK/flow-f.json" 2>>"$WORK/probes.log" &
   local s1=$!
-  probe_l sub --connect "$SITE_EP" --key teleop/follower/probe/flow --seconds 6 --ready "$WORK/flow-l.ready" >"$WORK/flow-l.json" 2>>"$WORK/probes.log" &
+  probe_l sub --connect "$SITE_EP" --key teleop/follower/probe/flow --seconds 60 --ready "$WORK/flow-l.ready" \
+    --stop "$WORK/flow.stop" >"$WORK/flow-l.json" 2>>"$WORK/probes.log" &
   local s2=$!
   wait_ready "$WORK/flow-f.ready" "$WORK/flow-l.ready"
   # The subscriptions still have to reach the other site's router through the link.
   sleep 2
-  probe_l pub --connect "$SITE_EP" --key teleop/leader/probe/flow --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
+  probe_l pub --connect "$SITE_EP" --key teleop/leader/probe/flow --seconds 3 >"$WORK/flow-pl.json" 2>>"$WORK/probes.log" &
   local p1=$!
-  probe_f pub --connect "$SITE_EP" --key teleop/follower/probe/flow --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
+  probe_f pub --connect "$SITE_EP" --key teleop/follower/probe/flow --seconds 3 >"$WORK/flow-pf.json" 2>>"$WORK/probes.log" &
   local p2=$!
-  wait $s1 $s2 $p1 $p2
-  local to_f to_l
+  wait $p1 $p2
+  sleep 1.5
+  touch "$WORK/flow.stop"
+  wait $s1 $s2
+  local to_f to_l sent_l sent_f
   to_f=$(json_get "$(cat "$WORK/flow-f.json")" teleop/leader/probe/flow)
   to_l=$(json_get "$(cat "$WORK/flow-l.json")" teleop/follower/probe/flow)
-  if [[ "$to_f" -gt 30 && "$to_l" -gt 30 ]]; then
-    pass "flow: leader→follower $to_f msgs, follower→leader $to_l msgs through the TLS routers (of ~60 each)"
+  sent_l=$(json_get "$(cat "$WORK/flow-pl.json")" sent)
+  sent_f=$(json_get "$(cat "$WORK/flow-pf.json")" sent)
+  to_f=${to_f:-0} to_l=${to_l:-0} sent_l=${sent_l:-0} sent_f=${sent_f:-0}
+  # Counts against what was sent (a starved publisher sends fewer than 60 in its 3 s).
+  if [[ "$sent_l" -gt 10 && "$sent_f" -gt 10 && $((2 * to_f)) -gt "$sent_l" && $((2 * to_l)) -gt "$sent_f" ]]; then
+    pass "flow: leader→follower $to_f of $sent_l msgs, follower→leader $to_l of $sent_f msgs through the TLS routers"
   else
-    fail "flow: leader→follower $to_f, follower→leader $to_l messages (expected > 30 each)"
+    fail "flow: leader→follower $to_f of $sent_l, follower→leader $to_l of $sent_f messages (expected more than half, of more than 10)"
   fi
 }
 
@@ -401,17 +410,26 @@ check_mtls() {
 
 check_acl() {
   local gt=teleop/follower/twin/ground_truth fb=teleop/follower/arm/state ok_l=teleop/leader/probe/acl ok_f=teleop/follower/probe/acl
-  probe_f sub --connect "$SITE_EP" --key "$fb" --key "$ok_l" --key "$gt" --seconds 6 --ready "$WORK/acl-f.ready" >"$WORK/acl-f.json" 2>>"$WORK/probes.log" &
+  probe_f sub --connect "$SITE_EP" --key "$fb" --key "$ok_l" --key "$gt" --seconds 60 --ready "$WORK/acl-f.ready" \
+    --stop "$WORK/acl.stop" >"$WORK/acl-f.json" 2>>"$WORK/probes.log" &
   local s1=$!
-  probe_l sub --connect "$SITE_EP" --key "$gt" --key 'teleop/follower/**' --key "$ok_f" --seconds 6 --ready "$WORK/acl-l.ready" >"$WORK/acl-l.json" 2>>"$WORK/probes.log" &
+  probe_l sub --connect "$SITE_EP" --key "$gt" --key 'teleop/follower/**' --key "$ok_f" --seconds 60 --ready "$WORK/acl-l.ready" \
+    --stop "$WORK/acl.stop" >"$WORK/acl-l.json" 2>>"$WORK/probes.log" &
   local s2=$!
   wait_ready "$WORK/acl-f.ready" "$WORK/acl-l.ready"
   sleep 2
-  probe_l pub --connect "$SITE_EP" --key "$fb" --key "$ok_l" --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
+  probe_l pub --connect "$SITE_EP" --key "$fb" --key "$ok_l" --seconds 3 >"$WORK/acl-pl.json" 2>>"$WORK/probes.log" &
   local p1=$!
-  probe_f pub --connect "$SITE_EP" --key "$gt" --key "$ok_f" --seconds 3 >/dev/null 2>>"$WORK/probes.log" &
+  probe_f pub --connect "$SITE_EP" --key "$gt" --key "$ok_f" --seconds 3 >"$WORK/acl-pf.json" 2>>"$WORK/probes.log" &
   local p2=$!
-  wait $s1 $s2 $p1 $p2
+  wait $p1 $p2
+  sleep 1.5
+  touch "$WORK/acl.stop"
+  wait $s1 $s2
+  # Each publisher puts its keys in turn: n rounds, n messages per key.
+  local sent_l sent_f
+  sent_l=$(json_get "$(cat "$WORK/acl-pl.json")" sent)
+  sent_f=$(json_get "$(cat "$WORK/acl-pf.json")" sent)
   local f l
   f=$(cat "$WORK/acl-f.json")
   l=$(cat "$WORK/acl-l.json")
@@ -424,15 +442,16 @@ check_acl() {
   gt_exact=$(json_get "$l" "$gt")
   wildcard=$(json_get "$l" 'teleop/follower/**')
   allowed_f=$(json_get "$l" "$ok_f")
-  if [[ "$forged" == 0 && "$allowed_l" -gt 30 ]]; then
-    pass "acl: leader client's puts on $fb denied (0 delivered) while its $ok_l puts crossed ($allowed_l)"
+  allowed_l=${allowed_l:-0} gt_local=${gt_local:-0} allowed_f=${allowed_f:-0} sent_l=${sent_l:-0} sent_f=${sent_f:-0}
+  if [[ "$forged" == 0 && "$sent_l" -gt 10 && $((2 * allowed_l)) -gt "$sent_l" ]]; then
+    pass "acl: leader client's puts on $fb denied (0 of $sent_l delivered) while its $ok_l puts crossed ($allowed_l of $sent_l)"
   else
-    fail "acl: leader puts on $fb delivered $forged (expected 0); control $ok_l delivered $allowed_l (expected > 30)"
+    fail "acl: leader puts on $fb delivered $forged of $sent_l (expected 0); control $ok_l delivered $allowed_l (expected more than half)"
   fi
-  if [[ "$gt_exact" == 0 && "$gt_local" -gt 30 && "$allowed_f" -gt 30 && "$wildcard" == "$allowed_f" ]]; then
+  if [[ "$gt_exact" == 0 && "$sent_f" -gt 10 && $((2 * gt_local)) -gt "$sent_f" && $((2 * allowed_f)) -gt "$sent_f" && "$wildcard" == "$allowed_f" ]]; then
     pass "acl: ground truth never reached the leader (exact 0, teleop/follower/** got only the $allowed_f allowed msgs) while the follower's own subscriber got $gt_local"
   else
-    fail "acl: ground truth at the leader: exact $gt_exact (expected 0), wildcard $wildcard vs allowed $allowed_f (expected equal); follower-local $gt_local (expected > 30)"
+    fail "acl: ground truth at the leader: exact $gt_exact (expected 0), wildcard $wildcard vs allowed $allowed_f (expected equal); follower-local $gt_local of $sent_f (expected more than half)"
   fi
 }
 
