@@ -103,6 +103,11 @@ impl HapticsService {
             .await?;
         let mut channels = [FingerChannel::new(&cfg.finger); 3];
         let mut fade = Fade::default();
+        // Forces that stop arriving fade out from their last value like a degraded link's (a
+        // ramp, never a step the operator feels as a contact vanishing), and back in as soon
+        // as they flow again (no recovery wait: the link itself is judged by `fade`).
+        let mut stale_fade = Fade::default();
+        let stale_link = crate::link::LinkConfig { recover_s: 0.0, ..cfg.link.clone() };
         let mut guard = LinkGuard::new(self.monitor.clone(), cfg.link.clone());
         let mut last_forces: Option<(Instant, v1::FingerForces)> = None;
         let mut last_valid_ns: Option<i64> = None;
@@ -177,6 +182,9 @@ impl HapticsService {
             if fresh.is_none() {
                 stale_cycles += 1;
             }
+            let gain = gain * stale_fade.step(fresh.is_some(), dt, &stale_link);
+            // While they fade, the last forces received are what is faded.
+            let fresh = fresh.or(last_forces.as_ref().map(|(_, ff)| ff));
             let fingers_ok = |g: usize| state.glove_fingers_ok.get(g).copied().unwrap_or(false);
             let mut finger_forces = [0.0; 3];
             for (g, ch) in channels.iter_mut().enumerate() {

@@ -2,7 +2,13 @@
 //! through a `SimHandle`, the devices, operator and haptics services, and both sites'
 //! latency monitors. Every wait has a generous timeout; nothing depends on tight timing.
 
-use std::time::{Duration, Instant};
+use std::{
+    sync::{
+        Arc,
+        atomic::{AtomicBool, Ordering},
+    },
+    time::{Duration, Instant},
+};
 
 use nalgebra::{Isometry3, Vector3};
 use teleop_bus::{
@@ -301,6 +307,40 @@ async fn bad_input_zeroes_the_force_holds_the_follower_and_is_reported() {
     site.stop().await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn forces_that_stop_arriving_fade_out_as_a_ramp_not_a_step() {
+    let site = start(no_passivity()).await;
+    site.wait_link_healthy().await;
+    site.sim.set_glove_angles([[0.0, 0.6, 0.4]; 3]);
+    // Index (glove 1) at 2 N, steadily.
+    let deadline = Instant::now() + WAIT;
+    let mut good = 0;
+    while good < 50 {
+        site.publish_forces([2.0, 0.0, 0.0, 0.0], &[]).await;
+        let f = site.sim.snapshot().rendered_finger_forces_n[1];
+        good = if (f - 2.0).abs() < 0.1 { good + 1 } else { 0 };
+        assert!(Instant::now() < deadline, "the index force never settled at 2 N: {f}");
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    // The follower's forces stop: what the glove renders ramps down over the fade time
+    // (0.3 s by default), instead of dropping to 0 in the few ms of the force filter. A lower
+    // bound on the ramp's duration: a loaded machine only makes the ramp longer.
+    let mut ramp_start: Option<Instant> = None;
+    let ramp = loop {
+        let f = site.sim.snapshot().rendered_finger_forces_n[1];
+        if f < 1.8 && ramp_start.is_none() {
+            ramp_start = Some(Instant::now());
+        }
+        if f < 1e-3 {
+            break ramp_start.map_or(Duration::ZERO, |t| t.elapsed());
+        }
+        assert!(Instant::now() < deadline + WAIT, "the force never faded out: {f}");
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    };
+    assert!(ramp >= Duration::from_millis(150), "stale forces went to zero in {ramp:?}: a step, not a fade");
+    site.stop().await;
+}
+
 /// Keeps the follower's forces fresh from a synchronous closure.
 fn feed_sync(site: &Site2) {
     let mut msg = v1::FingerForces {
@@ -327,6 +367,21 @@ async fn a_degraded_link_fades_feedback_out_and_holds_the_follower() {
         site.sim.snapshot().rendered_finger_forces_n[1] > 1.9
     })
     .await;
+    // The follower keeps sending its forces (only its monitor goes silent), as a real
+    // follower would: the fade below is the link's, not that of forces going stale.
+    let feeding = Arc::new(AtomicBool::new(true));
+    let feeder = {
+        let forces = site.follower.publisher(&keys::FINGER_FORCES, "tactile-feed").await.expect("publisher");
+        let feeding = Arc::clone(&feeding);
+        std::thread::spawn(move || {
+            while feeding.load(Ordering::Relaxed) {
+                let mut msg =
+                    v1::FingerForces { normal_force_n: vec![2.0; 4], in_contact: vec![true; 4], ..Default::default() };
+                let _ = forces.put_blocking(&mut msg);
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        })
+    };
     // The follower's monitor stops answering: the leader's monitor sees silence.
     site.follower_monitor.trigger();
     let e = until(&events, "link degraded reported", |e| e.kind == v1::HapticEventKind::LinkDegraded as i32).await;
@@ -336,7 +391,6 @@ async fn a_degraded_link_fades_feedback_out_and_holds_the_follower() {
     let mut seen_between = false;
     let deadline = Instant::now() + WAIT;
     loop {
-        feed_sync(&site);
         let f = site.sim.snapshot().rendered_finger_forces_n[1];
         if f > 0.05 && f < 1.9 {
             seen_between = true;
@@ -347,6 +401,8 @@ async fn a_degraded_link_fades_feedback_out_and_holds_the_follower() {
         assert!(Instant::now() < deadline, "feedback did not fade out");
         tokio::time::sleep(Duration::from_millis(2)).await;
     }
+    feeding.store(false, Ordering::Relaxed);
+    let _ = feeder.join();
     assert!(seen_between, "a fade, not a cut");
     site.stop().await;
 }
