@@ -160,7 +160,9 @@ impl HapticsService {
             }
 
             let degraded = guard.degraded().map(str::to_owned);
-            if degraded != link_issue {
+            // One event per change between healthy and degraded; the reason's text (it carries
+            // the RTT and the pings lost) changing while degraded is no new event.
+            if degraded.is_some() != link_issue.is_some() {
                 let (kind, detail) = match &degraded {
                     Some(reason) => (
                         v1::HapticEventKind::LinkDegraded,
@@ -173,8 +175,8 @@ impl HapticsService {
                 if let Err(e) = event_pub.put(&mut ev).await {
                     warn!("haptic event not sent: {e}");
                 }
-                link_issue = degraded;
             }
+            link_issue = degraded;
             let gain = fade.step(link_issue.is_none(), dt, &cfg.link);
 
             let fresh =

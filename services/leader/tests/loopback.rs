@@ -401,8 +401,15 @@ async fn a_degraded_link_fades_feedback_out_and_holds_the_follower() {
         assert!(Instant::now() < deadline, "feedback did not fade out");
         tokio::time::sleep(Duration::from_millis(2)).await;
     }
+    // Still degraded a while later (the monitor's figures keep changing): no new event.
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    let mut repeated = 0;
+    while let Some(e) = events.try_recv() {
+        repeated += usize::from(e.kind == v1::HapticEventKind::LinkDegraded as i32);
+    }
     feeding.store(false, Ordering::Relaxed);
     let _ = feeder.join();
     assert!(seen_between, "a fade, not a cut");
+    assert_eq!(repeated, 0, "one link-degraded event per degradation, not one per change of its figures");
     site.stop().await;
 }
