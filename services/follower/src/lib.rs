@@ -14,4 +14,5 @@ pub mod contact_detector;
 pub mod gp_estimator;
 pub mod hand_calibration;
 pub mod hand_control;
+pub mod state_history;
 pub mod tactile;
