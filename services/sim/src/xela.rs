@@ -1,8 +1,11 @@
 //! The tactile fingertips of the twin as a XELA server: a WebSocket that sends a welcome
-//! message, then frames at a configurable rate (default 100 Hz of simulated time) with one
-//! sensor per fingertip (keys "1"… in the hand's finger order), each taxel's raw X,Y,Z from
-//! the twin's sensor model as 16-bit hex. The format is `teleop_tactile::xela`'s, the one the
-//! driver reads.
+//! message, then frames at a configurable rate (default 100 Hz) with one sensor per fingertip
+//! (keys "1"… in the hand's finger order), each taxel's raw X,Y,Z from the twin's sensor
+//! model as 16-bit hex. The format is `teleop_tactile::xela`'s, the one the driver reads.
+//!
+//! The frames are paced by the wall clock, as a XELA server's are: when the twin's physics
+//! falls behind real time the stream keeps its rate and each frame carries the newest sample
+//! of the taxel model, stamped with the wall time it was read.
 //!
 //! The paper's fingertips give signed 16-bit counts around zero; a XELA stream carries
 //! unsigned ones (≈ 32000 at rest on a uSkin), so signed models are shifted by
@@ -20,7 +23,7 @@ use std::{
         atomic::{AtomicBool, AtomicU64, Ordering::Relaxed},
     },
     thread::JoinHandle,
-    time::{Duration, SystemTime, UNIX_EPOCH},
+    time::{Duration, Instant, SystemTime, UNIX_EPOCH},
 };
 
 use futures_util::{SinkExt as _, StreamExt as _};
@@ -38,7 +41,7 @@ use crate::{error::SimError, runner::SharedTwin, tactile::TaxelLayoutKind};
 pub struct XelaEmulatorConfig {
     /// host:port of the WebSocket (port 0: any free port). A XELA server uses 5000.
     pub listen: String,
-    /// Frames per second of simulated time.
+    /// Frames per second (wall clock).
     pub rate_hz: f64,
     /// Added to every raw count before the 16-bit encoding; `None`: 32768 for a signed
     /// sensor model, 0 for an unsigned one.
@@ -73,7 +76,12 @@ pub struct XelaCounters {
     pub client_messages: AtomicU64,
     /// Frames a slow client missed.
     pub lagged_frames: AtomicU64,
+    /// Frame slots skipped because the emitter fell too far behind its schedule.
+    pub skipped_frames: AtomicU64,
 }
+
+/// Frames later than this are skipped rather than sent in a burst.
+const MAX_BACKLOG: Duration = Duration::from_millis(250);
 
 struct Shared {
     stop: AtomicBool,
@@ -219,11 +227,8 @@ fn emit_loop(
     layout: &Layout,
     tx: &broadcast::Sender<Arc<str>>,
 ) {
-    let period = 1.0 / cfg.rate_hz;
-    let dt = twin.with(|t| t.dt_s());
-    let mut last = twin.with(|t| t.step_index());
-    #[allow(clippy::cast_precision_loss)]
-    let mut next_s = last as f64 * dt;
+    let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
+    let mut next = Instant::now();
     let mut number = 0u64;
     let n = layout.sensors.len();
     let taxels = layout.sensors.first().map_or(0, |s| s.taxels);
@@ -231,16 +236,20 @@ fn emit_loop(
     let mut cal: Vec<Vec<[f64; 3]>> = vec![vec![[0.0; 3]; taxels]; n];
     let mut text = String::with_capacity(4096);
     while !s.stop.load(Relaxed) {
-        let Some(step) = twin.wait_step(last, Duration::from_millis(50)) else { continue };
-        last = step;
-        #[allow(clippy::cast_precision_loss)]
-        let now_s = step as f64 * dt;
-        if now_s + 1e-9 < next_s {
+        let now = Instant::now();
+        if now < next {
+            // Short sleeps, so that a stop is noticed soon at any rate.
+            std::thread::sleep((next - now).min(Duration::from_millis(20)));
             continue;
         }
-        next_s += period;
-        if next_s < now_s {
-            next_s = now_s + period;
+        // An absolute schedule keeps the mean rate through late wake-ups; far behind, the
+        // missed frames are skipped (counted) instead of sent in a burst of equal samples.
+        next += period;
+        if now.saturating_duration_since(next) > MAX_BACKLOG {
+            #[allow(clippy::cast_possible_truncation)]
+            let missed = (now.saturating_duration_since(next).as_secs_f64() / period.as_secs_f64()) as u64;
+            s.counters.skipped_frames.fetch_add(missed, Relaxed);
+            next = now + period;
         }
         if !s.streaming.load(Relaxed) {
             continue;

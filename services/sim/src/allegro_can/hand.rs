@@ -1,6 +1,7 @@
 //! The emulated hand's firmware: what it does with each frame (system on/off, set period,
 //! torques through the PWM scale, hand-info and position requests) and when it streams, as a
-//! pure state machine over simulated time. The server feeds it frames and the twin's joint
+//! pure state machine over the hand's own clock (the wall clock: a device keeps its rates
+//! whatever the host or the physics does). The server feeds it frames and the twin's joint
 //! state; it never touches the physics itself.
 
 use teleop_allegro::{
@@ -35,7 +36,12 @@ pub struct HandCounters {
     /// Times the torque watchdog zeroed the motors.
     pub watchdog_zeroings: u64,
     pub position_cycles: u64,
+    /// Position cycles skipped because the emulation fell too far behind its schedule.
+    pub skipped_cycles: u64,
 }
+
+/// Position cycles later than this are skipped rather than sent in a burst, s.
+pub const MAX_BACKLOG_S: f64 = 0.25;
 
 #[derive(Debug, Clone)]
 pub struct EmulatedHand {
@@ -83,7 +89,7 @@ impl EmulatedHand {
         changed
     }
 
-    /// Handles one frame received at simulated time `now_s`.
+    /// Handles one frame received at `now_s` on the hand's clock.
     pub fn on_frame(&mut self, frame: &CanFrame, now_s: f64) -> Reaction {
         self.counters.frames += 1;
         let mut r = Reaction::default();
@@ -159,19 +165,35 @@ impl EmulatedHand {
         }
     }
 
-    /// Whether a position cycle is due at `now_s` (and schedules the next one).
+    /// Whether a position cycle is due at `now_s` (and schedules the next one). The schedule
+    /// is absolute: cycles missed by a late caller are due at once, up to `MAX_BACKLOG_S`
+    /// behind (the host read them late, the hand sent them on time); further behind, the
+    /// missed cycles are skipped and counted.
     pub fn stream_due(&mut self, now_s: f64) -> bool {
         if self.period_ms == 0 || now_s + 1e-9 < self.next_stream_s {
             return false;
         }
         let period = f64::from(self.period_ms) * 1e-3;
-        self.next_stream_s += period;
-        if self.next_stream_s < now_s {
-            // Behind (the twin stalled): resynchronise rather than burst.
-            self.next_stream_s = now_s + period;
+        if now_s - self.next_stream_s > MAX_BACKLOG_S {
+            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            let skipped = ((now_s - self.next_stream_s) / period) as u64;
+            self.counters.skipped_cycles += skipped;
+            self.next_stream_s = now_s;
         }
+        self.next_stream_s += period;
         self.counters.position_cycles += 1;
         true
+    }
+
+    /// When the hand has something to do next (a position cycle or the torque watchdog), s.
+    #[must_use]
+    pub fn next_event_s(&self) -> Option<f64> {
+        let stream = (self.period_ms > 0).then_some(self.next_stream_s);
+        let watchdog = self.last_torque_s.map(|t| t + self.cfg.torque_timeout_ms / 1e3);
+        match (stream, watchdog) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
     }
 
     /// The position frame of `finger` for joint angles `q_rad`.
@@ -226,6 +248,31 @@ mod tests {
         assert!(h.on_frame(&frame(Message::SystemOff), 0.2).torques_changed, "system off zeroes");
         h.on_frame(&frame(Message::SetPeriod { position_ms: 0, imu_ms: 0, temperature_ms: 0 }), 0.3);
         assert!(!h.stream_due(1.0));
+    }
+
+    #[test]
+    fn a_late_caller_gets_the_missed_cycles_then_the_schedule_resumes() {
+        let mut h = EmulatedHand::new(AllegroEmulatorConfig::default());
+        h.on_frame(&frame(Message::SetPeriod { position_ms: 3, imu_ms: 0, temperature_ms: 0 }), 1.0);
+        assert!(h.stream_due(1.0));
+        assert_eq!(h.next_event_s(), Some(1.003));
+        // 30 ms late: the ten missed cycles are due now, then none until the next slot.
+        let burst = std::iter::from_fn(|| h.stream_due(1.030).then_some(())).count();
+        assert_eq!(burst, 10);
+        assert!(!h.stream_due(1.0305));
+        assert!(h.stream_due(1.033));
+        // Far behind (a second): skipped and counted, not sent in a burst.
+        let burst = std::iter::from_fn(|| h.stream_due(2.1).then_some(())).count();
+        assert_eq!(burst, 1);
+        assert!(h.counters.skipped_cycles > 300);
+        assert!(!h.stream_due(2.101));
+        assert!(h.stream_due(2.103));
+        // The watchdog is an event too.
+        h.on_frame(&frame(Message::SystemOn), 2.103);
+        h.on_frame(&frame(Message::SetTorque { finger: 0, pwm: [1, 1, 1, 1] }), 2.104);
+        h.on_frame(&frame(Message::SetPeriod { position_ms: 0, imu_ms: 0, temperature_ms: 0 }), 2.104);
+        let next = h.next_event_s().expect("watchdog");
+        assert!((next - 2.154).abs() < 1e-9, "{next}");
     }
 
     #[test]

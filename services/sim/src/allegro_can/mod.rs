@@ -3,7 +3,8 @@
 //! codec (`teleop_allegro::codec`), so both ends agree on every bit.
 //!
 //! After the start-up sequence the hand streams its four finger-position frames every set
-//! period of simulated time (3 ms → 333 Hz while the twin keeps real time); torque frames set
+//! period of the wall clock (3 ms → 333 Hz), with the twin's newest joint state: when the
+//! physics falls behind real time the stream keeps the device's rate; torque frames set
 //! the motor torques through the PWM scale (PWM / 1200 N·m, clamped to the global limit, then
 //! to each motor's effort in the twin); with no torque frame for `torque_timeout_ms` the
 //! motors are zeroed, as the real hand's watchdog does. Every client sees every frame on the
@@ -32,7 +33,7 @@ pub struct AllegroEmulatorConfig {
     pub hand_id: u8,
     /// The motors' PWM scale and global limit (per-joint limits are the driver's business).
     pub pwm: PwmConfig,
-    /// Torque frames older than this (simulated time) zero the motors, ms.
+    /// Torque frames older than this (wall clock, the hand's own) zero the motors, ms.
     pub torque_timeout_ms: f64,
     pub max_clients: usize,
     /// After a client's raw-mode `< ok >`, frames reach it only after this pause, so that

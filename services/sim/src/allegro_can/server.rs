@@ -1,7 +1,9 @@
 //! The socketcand server of the emulated hand: an accept thread, a reader and a writer thread
-//! per client, and the hand thread that follows the twin's steps (position stream, torque
-//! watchdog). Slow clients never hold the hand back: each has a bounded queue, and frames
-//! that do not fit are dropped and counted (a CAN overrun).
+//! per client, and the hand thread (position stream, torque watchdog). The hand thread runs
+//! on the wall clock, as the hand's firmware does: when the twin's physics falls behind real
+//! time the stream keeps its rate and repeats the latest joint state, so a client sees the
+//! device's timing whatever the host's load. Slow clients never hold the hand back: each has
+//! a bounded queue, and frames that do not fit are dropped and counted (a CAN overrun).
 
 use std::{
     io::{ErrorKind, Read, Write},
@@ -57,7 +59,8 @@ struct Shared {
     generation: AtomicU64,
     counters: EmulatorCounters,
     threads: Mutex<Vec<JoinHandle<()>>>,
-    dt_s: f64,
+    /// The hand's clock: seconds since the emulation started.
+    epoch: Instant,
 }
 
 fn relock<'a, T>(r: Result<MutexGuard<'a, T>, PoisonError<MutexGuard<'a, T>>>) -> MutexGuard<'a, T> {
@@ -71,6 +74,10 @@ fn wall_s() -> f64 {
 impl Shared {
     fn stopping(&self) -> bool {
         self.stop.load(Relaxed)
+    }
+
+    fn clock_s(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
     }
 
     /// Sends `text` to every client in raw mode past its grace (except `except`).
@@ -151,7 +158,6 @@ impl AllegroEmulator {
             .map_err(|e| SimError::Config(format!("allegro emulation: binding {}: {e}", cfg.listen)))?;
         let local_addr = listener.local_addr().map_err(|e| SimError::Config(format!("allegro emulation: {e}")))?;
         listener.set_nonblocking(true).map_err(|e| SimError::Config(format!("allegro emulation: {e}")))?;
-        let dt_s = twin.with(|t| t.dt_s());
         let shared = Arc::new(Shared {
             cfg: cfg.clone(),
             twin,
@@ -163,7 +169,7 @@ impl AllegroEmulator {
             generation: AtomicU64::new(0),
             counters: EmulatorCounters::default(),
             threads: Mutex::new(Vec::new()),
-            dt_s,
+            epoch: Instant::now(),
         });
         let spawned = shared
             .spawn("allegro-accept", move |s| accept_loop(&s, &listener))
@@ -352,7 +358,7 @@ fn reader_loop(s: &Shared, mut stream: TcpStream, id: u64, tx: &SyncSender<Arc<s
 fn on_client_frame(s: &Shared, frame: &CanFrame, from: u64) {
     // Other clients see it on the bus.
     s.broadcast_frames(std::slice::from_ref(frame), Some(from));
-    let now_s = s.twin.with(|t| t.time_s());
+    let now_s = s.clock_s();
     let (reaction, torques) = {
         let mut hand = relock(s.hand.lock());
         let r = hand.on_frame(frame, now_s);
@@ -371,30 +377,35 @@ fn on_client_frame(s: &Shared, frame: &CanFrame, from: u64) {
     s.broadcast_frames(&out, None);
 }
 
+/// Longest sleep of the hand thread: how soon it notices a stop or a new period.
+const HAND_IDLE: Duration = Duration::from_millis(5);
+
 fn hand_loop(s: &Shared) {
-    let mut last = s.twin.with(|t| t.step_index());
     let mut frames: Vec<CanFrame> = Vec::with_capacity(FINGERS);
     while !s.stopping() {
-        let Some(step) = s.twin.wait_step(last, POLL) else { continue };
-        last = step;
-        #[allow(clippy::cast_precision_loss)]
-        let now_s = step as f64 * s.dt_s;
-        let (zeroed, due) = {
+        let now_s = s.clock_s();
+        let (zeroed, due, next_s) = {
             let mut hand = relock(s.hand.lock());
             let zeroed = hand.watchdog(now_s);
-            let due = hand.stream_due(now_s) && s.streaming.load(Relaxed);
-            (zeroed, due)
+            // A silenced hand keeps its schedule (it is still running, just not heard).
+            let due = hand.stream_due(now_s);
+            (zeroed, due && s.streaming.load(Relaxed), hand.next_event_s())
         };
         if zeroed {
             s.apply_torques([0.0; HAND_DOF]);
         }
         if due {
+            // The newest state of the physics, however far behind real time it is.
             let q = s.hand_q();
             frames.clear();
             let hand = relock(s.hand.lock());
             frames.extend((0..FINGERS).filter_map(|f| hand.position_frame(f, &q)));
             drop(hand);
             s.broadcast_frames(&frames, None);
+            // Another cycle may be due at once (catching up after a late wake-up).
+            continue;
         }
+        let left_s = next_s.map_or(HAND_IDLE.as_secs_f64(), |t| t - s.clock_s());
+        std::thread::sleep(Duration::from_secs_f64(left_s.clamp(1e-4, HAND_IDLE.as_secs_f64())));
     }
 }
