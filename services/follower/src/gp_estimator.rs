@@ -25,7 +25,9 @@ use teleop_bus::{
     Bus, Publisher, Service, Shutdown, SubscribeOptions, health::HealthReporter, keys, service::ServiceError,
 };
 use teleop_msgs::v1;
-use teleop_shape::{Bounds3, CapPolicy, GpConfig, GridSpec, Reconstruction, ShapeError, ShapeEstimator, SpherePrior};
+use teleop_shape::{
+    Bounds3, CapPolicy, GpConfig, GridSpec, Reconstruction, ShapeError, ShapeEstimator, SpherePrior, VarianceMode,
+};
 use tracing::{debug, info, warn};
 
 pub const SERVICE: &str = "gp";
@@ -55,6 +57,10 @@ pub struct GpEstimatorConfig {
     pub max_rate_hz: f64,
     /// Take the prior from the trial state's red hemisphere when it changes.
     pub adopt_trial_prior: bool,
+    /// Vertex variance: `exact` (default) or `local` (each cube of vertices conditioned on
+    /// its nearest contacts: an upper bound, error measured by `teleop bench gp
+    /// --approx-variance`).
+    pub variance_mode: VarianceMode,
 }
 
 impl Default for GpEstimatorConfig {
@@ -74,6 +80,7 @@ impl Default for GpEstimatorConfig {
             cap_policy: CapPolicy::DropOldest,
             max_rate_hz: 20.0,
             adopt_trial_prior: true,
+            variance_mode: VarianceMode::Exact,
         }
     }
 }
@@ -313,7 +320,7 @@ impl Service for GpEstimatorService {
 
     async fn run(self, bus: Bus, shutdown: Shutdown) -> Result<(), ServiceError> {
         let (gp, prior, grid) = self.config.resolve()?;
-        let estimator = ShapeEstimator::new(gp, prior, grid)?;
+        let estimator = ShapeEstimator::new(gp, prior, grid)?.with_variance_mode(self.config.variance_mode);
         let counters = self.counters;
         let _presence = bus.declare_presence(SERVICE).await?;
         let mut health = HealthReporter::new(&bus, SERVICE).await?;

@@ -97,6 +97,9 @@ pub struct BenchRow {
     pub triangles: usize,
     pub points_evaluated: usize,
     pub iterations: usize,
+    /// Approximate variance only: the largest |approx − exact| / exact over the last mesh's
+    /// vertices, the exact values computed on the same mesh.
+    pub variance_max_rel_error: Option<f64>,
 }
 
 /// What to measure.
@@ -108,6 +111,8 @@ pub struct BenchPlan {
     pub seed: u64,
     /// Also time dense sampling (the reference the narrow band is proven equal to).
     pub dense: bool,
+    /// Also time the approximate (local) vertex variance, and measure its error.
+    pub approx_variance: bool,
 }
 
 fn row(
@@ -115,6 +120,7 @@ fn row(
     grid: usize,
     update: &'static str,
     sampling: Sampling,
+    variance: VarianceMode,
     times: &[StageTimes],
     last: &crate::Reconstruction,
 ) -> BenchRow {
@@ -127,7 +133,7 @@ fn row(
             Sampling::NarrowBand => "narrow",
             Sampling::Dense => "dense",
         },
-        variance: "exact",
+        variance: variance.name(),
         solve: pick(|t| t.solve_ms),
         grid_stage: pick(|t| t.grid_ms),
         mesh: pick(|t| t.mesh_ms),
@@ -137,12 +143,20 @@ fn row(
         triangles: last.mesh.triangles.len(),
         points_evaluated: last.sampling.points_evaluated,
         iterations: times.len(),
+        variance_max_rel_error: None,
     }
 }
 
 /// Times one configuration: `iterations` full updates, then `iterations` incremental ones.
 #[must_use]
-pub fn bench_case(scene: &BenchScene, n: usize, grid_n: usize, sampling: Sampling, plan: &BenchPlan) -> Vec<BenchRow> {
+pub fn bench_case(
+    scene: &BenchScene,
+    n: usize,
+    grid_n: usize,
+    sampling: Sampling,
+    variance: VarianceMode,
+    plan: &BenchPlan,
+) -> Vec<BenchRow> {
     let Ok(grid) = GridSpec::new(scene.bounds, grid_n) else {
         return Vec::new();
     };
@@ -158,7 +172,7 @@ pub fn bench_case(scene: &BenchScene, n: usize, grid_n: usize, sampling: Samplin
         let t = Instant::now();
         gp.add_batch(base);
         let solve_ms = t.elapsed().as_secs_f64() * 1e3;
-        let mut rec = reconstruct(&gp, &grid, sampling, VarianceMode::Exact, &mut ws);
+        let mut rec = reconstruct(&gp, &grid, sampling, variance, &mut ws);
         rec.times.solve_ms = solve_ms;
         full.push(rec.times);
         last = Some(rec);
@@ -166,7 +180,9 @@ pub fn bench_case(scene: &BenchScene, n: usize, grid_n: usize, sampling: Samplin
     let Some(last_full) = last else {
         return Vec::new();
     };
-    let mut rows = vec![row(n, grid_n, "full", sampling, &full, &last_full)];
+    let mut first = row(n, grid_n, "full", sampling, variance, &full, &last_full);
+    first.variance_max_rel_error = approx_error(&last_full, variance, scene, base);
+    let mut rows = vec![first];
     let Ok(mut base_gp) = GpSurface::new(scene.gp_config(), scene.prior) else {
         return rows;
     };
@@ -178,15 +194,33 @@ pub fn bench_case(scene: &BenchScene, n: usize, grid_n: usize, sampling: Samplin
         let t = Instant::now();
         gp.add_batch(extra);
         let solve_ms = t.elapsed().as_secs_f64() * 1e3;
-        let mut rec = reconstruct(&gp, &grid, sampling, VarianceMode::Exact, &mut ws);
+        let mut rec = reconstruct(&gp, &grid, sampling, variance, &mut ws);
         rec.times.solve_ms = solve_ms;
         incr.push(rec.times);
         last = Some(rec);
     }
     if let Some(l) = last {
-        rows.push(row(n, grid_n, "add10", sampling, &incr, &l));
+        let mut r = row(n, grid_n, "add10", sampling, variance, &incr, &l);
+        r.variance_max_rel_error = approx_error(&l, variance, scene, &[base, extra].concat());
+        rows.push(r);
     }
     rows
+}
+
+/// For an approximate mode: the exact variance on the same mesh, compared.
+fn approx_error(
+    rec: &crate::Reconstruction,
+    mode: VarianceMode,
+    scene: &BenchScene,
+    contacts: &[[f64; 3]],
+) -> Option<f64> {
+    if mode != VarianceMode::Local {
+        return None;
+    }
+    let mut gp = GpSurface::new(scene.gp_config(), scene.prior).ok()?;
+    gp.add_batch(contacts);
+    let exact = gp.variance_at(&rec.mesh.vertices);
+    Some(crate::variance::max_relative_error(&rec.mesh.variance, &exact))
 }
 
 /// Every configuration of `plan`.
@@ -196,9 +230,12 @@ pub fn run(plan: &BenchPlan) -> Vec<BenchRow> {
     let mut rows = Vec::new();
     for &n in &plan.contacts {
         for &g in &plan.grids {
-            rows.extend(bench_case(&scene, n, g, Sampling::NarrowBand, plan));
+            rows.extend(bench_case(&scene, n, g, Sampling::NarrowBand, VarianceMode::Exact, plan));
+            if plan.approx_variance {
+                rows.extend(bench_case(&scene, n, g, Sampling::NarrowBand, VarianceMode::Local, plan));
+            }
             if plan.dense {
-                rows.extend(bench_case(&scene, n, g, Sampling::Dense, plan));
+                rows.extend(bench_case(&scene, n, g, Sampling::Dense, VarianceMode::Exact, plan));
             }
         }
     }

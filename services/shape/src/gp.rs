@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::{
     error::ShapeError,
+    eval::FieldEvaluator,
     kernel::{ThinPlate, distance, is_finite3},
     prior::SpherePrior,
 };
@@ -217,6 +218,9 @@ impl GpSurface {
         let spacing = self.config.merge_spacing_m;
         let mut best: Option<(usize, f64)> = None;
         for (i, q) in self.points.iter().enumerate() {
+            if !within_spacing_hint(p, *q, spacing) {
+                continue;
+            }
             let d = distance(p, *q);
             if d < spacing && best.is_none_or(|(_, bd)| d < bd) {
                 best = Some((i, d));
@@ -249,7 +253,9 @@ impl GpSurface {
                 report.rejected.push((idx, ShapeError::NonFinite { what: "contact", value: p }));
                 continue;
             }
-            if self.nearest_within_spacing(p).is_some() || accepted.iter().any(|(_, q)| distance(p, *q) < spacing) {
+            if self.nearest_within_spacing(p).is_some()
+                || accepted.iter().any(|(_, q)| within_spacing_hint(p, *q, spacing) && distance(p, *q) < spacing)
+            {
                 report.merged += 1;
                 continue;
             }
@@ -325,7 +331,7 @@ impl GpSurface {
         let diag = self.diagonal_noise();
         self.ensure_capacity(n + b);
         // W = L11⁻¹ K12 (n × b): the new rows of the factor, transposed.
-        let mut w = Mat::<f64>::from_fn(n, b, |i, j| kernel.between(self.points[i], new[j]));
+        let mut w = kernel_block(&self.points, new, kernel);
         if n > 0 {
             let par = if n * b > 64 * 64 { Par::rayon(0) } else { Par::Seq };
             faer::linalg::triangular_solve::solve_lower_triangular_in_place(
@@ -335,28 +341,20 @@ impl GpSurface {
             );
         }
         // Schur complement S = K22 + dI − WᵀW.
-        let mut s = Mat::<f64>::from_fn(b, b, |i, j| kernel.between(new[i], new[j]) + if i == j { diag } else { 0.0 });
+        let mut s = kernel_block(new, new, kernel);
+        for i in 0..b {
+            s[(i, i)] += diag;
+        }
         if n > 0 {
             faer::linalg::matmul::matmul(s.as_mut(), faer::Accum::Add, w.transpose(), w.as_ref(), -1.0, Par::Seq);
         }
         let l22 = factor_small_or_faer(&s, new, diag)?;
-        // Commit: rows n..n+b.
-        for j in 0..b {
-            for i in 0..n {
-                self.chol[(n + j, i)] = w[(i, j)];
-            }
-            for k in 0..=j {
-                self.chol[(n + j, n + k)] = l22[(j, k)];
-            }
-            for k in j + 1..b {
-                self.chol[(n + j, n + k)] = 0.0;
-            }
-        }
-        for i in 0..n {
-            for j in 0..b {
-                self.chol[(i, n + j)] = 0.0;
-            }
-        }
+        // Commit: rows n..n+b (column-major copies; the upper triangle stays zero).
+        self.chol.as_mut().submatrix_mut(n, 0, b, n).copy_from(w.transpose());
+        let mut block = self.chol.as_mut().submatrix_mut(n, n, b, b);
+        block.fill(0.0);
+        block.copy_from_triangular_lower(l22.as_ref());
+        self.chol.as_mut().submatrix_mut(0, n, n, b).fill(0.0);
         self.points.extend_from_slice(new);
         Ok(())
     }
@@ -453,27 +451,61 @@ impl GpSurface {
         g
     }
 
-    /// Posterior variance, equation (2), at many points: one triangular solve with a
-    /// right-hand side per point (BLAS-3), σ²(x) = 1 − |L⁻¹ k(x)|². Rounding can push the
-    /// exact value 0 slightly negative; results are clamped at 0.
+    /// Posterior variance, equation (2), at many points: σ²(x) = 1 − |L⁻¹ k(x)|², one
+    /// triangular solve with many right-hand sides (BLAS-3) per block of points, the blocks
+    /// shared out over the threads; each block's kernel columns are built (SIMD) right before
+    /// its solve, while they are in cache. Rounding can push the exact value 0 slightly
+    /// negative; results are clamped at 0.
     #[must_use]
     pub fn variance_at(&self, xs: &[[f64; 3]]) -> Vec<f64> {
         let n = self.len();
         if n == 0 {
             return vec![1.0; xs.len()];
         }
-        let kernel = self.kernel;
-        let points = &self.points;
-        let mut buf = vec![0.0; n * xs.len()];
-        buf.par_chunks_mut(n).zip(xs.par_iter()).for_each(|(col, x)| {
-            for (c, p) in col.iter_mut().zip(points) {
-                *c = kernel.between(*x, *p);
+        let ones = vec![1.0; n];
+        let ev = FieldEvaluator::from_parts(&self.points, &ones, self.prior, self.kernel.radius_m());
+        let stride = ev.column_stride();
+        let factor = self.factor();
+        let mut out = vec![0.0; xs.len()];
+        out.par_chunks_mut(VARIANCE_BLOCK).zip(xs.par_chunks(VARIANCE_BLOCK)).for_each(|(o, x)| {
+            let mut buf = vec![0.0; stride * x.len()];
+            ev.kernel_columns(x, &mut buf);
+            let ks = faer::MatMut::from_column_major_slice_with_stride_mut(&mut buf, n, x.len(), stride);
+            faer::linalg::triangular_solve::solve_lower_triangular_in_place(factor, ks, Par::Seq);
+            for (v, col) in o.iter_mut().zip(buf.chunks_exact(stride)) {
+                *v = (1.0 - col[..n].iter().map(|w| w * w).sum::<f64>()).max(0.0);
             }
         });
-        let mut ks = faer::MatMut::from_column_major_slice_mut(&mut buf, n, xs.len());
-        faer::linalg::triangular_solve::solve_lower_triangular_in_place(self.factor(), ks.as_mut(), Par::rayon(0));
-        buf.par_chunks(n).map(|col| (1.0 - col.iter().map(|w| w * w).sum::<f64>()).max(0.0)).collect()
+        out
     }
+}
+
+/// Points per variance block: the block's kernel columns (N × block) stay in L2.
+const VARIANCE_BLOCK: usize = 96;
+
+/// K(a, b) as an |a| × |b| matrix, built column by column with the SIMD evaluator.
+fn kernel_block(a: &[[f64; 3]], b: &[[f64; 3]], kernel: ThinPlate) -> Mat<f64> {
+    let (m, n) = (a.len(), b.len());
+    if m == 0 || n == 0 {
+        return Mat::zeros(m, n);
+    }
+    let ones = vec![1.0; m];
+    // The prior is irrelevant to kernel columns.
+    let prior = SpherePrior { center_m: [0.0; 3], radius_m: 1.0 };
+    let ev = FieldEvaluator::from_parts(a, &ones, prior, kernel.radius_m());
+    let stride = ev.column_stride();
+    let mut buf = vec![0.0; stride * n];
+    buf.par_chunks_mut(stride * 64).zip(b.par_chunks(64)).for_each(|(c, x)| ev.kernel_columns(x, c));
+    let view = faer::MatRef::from_column_major_slice_with_stride(&buf, m, n, stride);
+    view.to_owned()
+}
+
+/// A cheap necessary condition for |p − q| < spacing (squared distances, a hair wide), so
+/// that the exact test runs only for the few candidates.
+#[inline]
+fn within_spacing_hint(p: [f64; 3], q: [f64; 3], spacing: f64) -> bool {
+    let d = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < spacing * spacing * (1.0 + 1e-9)
 }
 
 /// Cholesky of the (small or large) Schur complement; errors name the offending contact.

@@ -414,6 +414,11 @@ pub struct GpReconstructArgs {
     /// Output mesh (PLY with per-vertex variance).
     #[arg(long)]
     pub out: PathBuf,
+    /// Approximate vertex variance: each 3 cm cube of vertices conditioned on its nearest
+    /// contacts only (an upper bound; `teleop bench gp --approx-variance` measures its error
+    /// against exact: small at a few hundred contacts, large at 1000).
+    #[arg(long)]
+    pub approx_variance: bool,
     /// Print one JSON line (vertex and face counts, time of each stage in ms).
     #[arg(long)]
     pub json: bool,
@@ -435,6 +440,10 @@ pub struct BenchGpArgs {
     /// Also time dense grid sampling (what the narrow band is proven equal to).
     #[arg(long)]
     pub dense: bool,
+    /// Also time the approximate vertex variance and print its largest relative error
+    /// against the exact variance on the same mesh.
+    #[arg(long)]
+    pub approx_variance: bool,
     /// The numpy reference script (services/shape/reference/gp_reference.py): run it on the
     /// same contacts at the largest grid and print the ratio.
     #[arg(long)]

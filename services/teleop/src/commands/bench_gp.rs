@@ -10,21 +10,34 @@ use crate::cli::BenchGpArgs;
 
 fn print_rows(rows: &[BenchRow]) {
     println!(
-        "{:>5} {:>4} {:>6} {:>6} | {:>13} {:>13} {:>13} {:>13} | {:>15} | {:>6} {:>7}",
-        "N", "grid", "update", "sample", "solve", "grid", "mesh", "variance", "total", "verts", "evals"
+        "{:>5} {:>4} {:>6} {:>6} {:>5} | {:>13} {:>13} {:>13} {:>13} | {:>15} | {:>6} {:>7} | {:>9}",
+        "N",
+        "grid",
+        "update",
+        "sample",
+        "var",
+        "solve",
+        "grid",
+        "mesh",
+        "variance",
+        "total",
+        "verts",
+        "evals",
+        "var error"
     );
     println!(
-        "{:>29} | {:>13} {:>13} {:>13} {:>13} | {:>15} |",
+        "{:>35} | {:>13} {:>13} {:>13} {:>13} | {:>15} |",
         "", "med / p99", "med / p99", "med / p99", "med / p99", "median / p99 ms"
     );
     for r in rows {
         let s = |x: &bench::Summary| format!("{:>6.2}/{:<6.2}", x.median_ms, x.p99_ms);
         println!(
-            "{:>5} {:>3}³ {:>6} {:>6} | {} {} {} {} | {:>7.2}/{:<7.2} | {:>6} {:>7}",
+            "{:>5} {:>3}³ {:>6} {:>6} {:>5} | {} {} {} {} | {:>7.2}/{:<7.2} | {:>6} {:>7} | {:>9}",
             r.contacts,
             r.grid,
             r.update,
             r.sampling,
+            r.variance,
             s(&r.solve),
             s(&r.grid_stage),
             s(&r.mesh),
@@ -32,7 +45,8 @@ fn print_rows(rows: &[BenchRow]) {
             r.total.median_ms,
             r.total.p99_ms,
             r.vertices,
-            r.points_evaluated
+            r.points_evaluated,
+            r.variance_max_rel_error.map(|e| format!("{:.3}%", 100.0 * e)).unwrap_or_default()
         );
     }
 }
@@ -89,9 +103,10 @@ pub fn run(args: BenchGpArgs) -> anyhow::Result<()> {
         iterations: args.iterations,
         seed: args.seed,
         dense: args.dense,
+        approx_variance: args.approx_variance,
     };
     println!(
-        "GP shape estimator: O1 box, 30x30x20 cm, sigma^2 = 1e-4, R = bounds diagonal, exact vertex variance; {} iterations per row, {} threads",
+        "GP shape estimator: O1 box, 30x30x20 cm, sigma^2 = 1e-4, R = bounds diagonal, exact vertex variance (and, with --approx-variance, rows of the local approximation with its largest relative error against exact on the same mesh); {} iterations per row, {} threads",
         plan.iterations,
         rayon::current_num_threads()
     );
@@ -104,7 +119,13 @@ pub fn run(args: BenchGpArgs) -> anyhow::Result<()> {
         for &n in &plan.contacts {
             let ours = rows
                 .iter()
-                .find(|r| r.contacts == n && r.grid == grid && r.update == "full" && r.sampling == "narrow")
+                .find(|r| {
+                    r.contacts == n
+                        && r.grid == grid
+                        && r.update == "full"
+                        && r.sampling == "narrow"
+                        && r.variance == "exact"
+                })
                 .map(|r| r.total.median_ms);
             match (reference_ms(&args, script, n, grid), ours) {
                 (Ok(v), Some(ours)) => {

@@ -3,7 +3,9 @@
 use std::{fs::File, io::BufWriter, time::Instant};
 
 use anyhow::{Context as _, bail};
-use teleop_shape::{Bounds3, ColourMap, GpConfig, GridSpec, ShapeEstimator, SpherePrior, contacts_csv, ply};
+use teleop_shape::{
+    Bounds3, ColourMap, GpConfig, GridSpec, ShapeEstimator, SpherePrior, VarianceMode, contacts_csv, ply,
+};
 
 use crate::cli::{GpCommand, GpReconstructArgs};
 
@@ -62,7 +64,8 @@ fn reconstruct(args: &GpReconstructArgs) -> anyhow::Result<()> {
     let contacts = contacts_csv::read_contacts(&args.contacts)?;
     contacts_csv::check_contact_set(&contacts).with_context(|| format!("{}", args.contacts.display()))?;
     let t = Instant::now();
-    let mut estimator = ShapeEstimator::new(v.config, v.prior, v.grid)?;
+    let mode = if args.approx_variance { VarianceMode::Local } else { VarianceMode::Exact };
+    let mut estimator = ShapeEstimator::new(v.config, v.prior, v.grid)?.with_variance_mode(mode);
     let report = estimator.add_contacts(&contacts);
     if let Some((i, e)) = report.rejected.first() {
         bail!("contact {} of {}: {e}", i + 1, args.contacts.display());
