@@ -1,14 +1,21 @@
 //! `teleop bench arm`: the follower's arm path on the twin, measured from the header stamp of
 //! a leader pose command to the moment the UR5 driver writes the servoJ target derived from
 //! it to the RTDE socket (bus → arm control's checks and IK → velocity/acceleration limiter
-//! → driver). The twin steps in real time on its own thread, as in a live run; both sites run
-//! in this process, so both ends read one clock.
+//! → driver). The twin steps in real time on its own thread, as in a live run.
+//!
+//! Measured through the latency monitor, as on two hosts: both sites run their monitor, the
+//! run waits until the follower's monitor has estimated the leader's clock offset, and arm
+//! control hands the driver each command's stamp on the follower's clock (the offset
+//! applied), so the figure is the one a two-host deployment would report. Both sites run in
+//! this process, so the estimated offset is also a check of the monitor (it should be ~0).
+//! Only the first servo target derived from each command is counted.
 
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use nalgebra::Vector3;
+use teleop_bus::monitor::{LatencyMonitor, MonitorConfig};
 use teleop_bus::{Bus, BusConfig, Service as _, Shutdown, free_loopback_port, keys, keys::Site};
 use teleop_follower::arm_control::{ArmControlConfig, ArmControlService, Robot};
 use teleop_kinematics::{Model, names};
@@ -37,8 +44,9 @@ pub fn run(args: BenchArmArgs) -> anyhow::Result<()> {
     let mut medians = Vec::new();
     let mut p99s = Vec::new();
     for run in 0..args.runs.max(1) {
-        let (lat, sent, commands) = rt.block_on(one_run(&args, series))?;
-        let mut sorted = lat.clone();
+        let Run { latencies_ns: lat, servo_sent: sent, commands, monitor, bus_hop } =
+            rt.block_on(one_run(&args, series))?;
+        let mut sorted = lat;
         sorted.sort_unstable();
         let (p50, p99, max) = (percentile_ms(&sorted, 0.5), percentile_ms(&sorted, 0.99), percentile_ms(&sorted, 1.0));
         println!(
@@ -51,20 +59,37 @@ pub fn run(args: BenchArmArgs) -> anyhow::Result<()> {
             p99,
             max
         );
+        let rtt = monitor.rtt.unwrap_or_default();
+        println!(
+            "         monitor: RTT p50 {:.3} ms p99 {:.3} ms ({} pongs), leader clock offset {:+.3} ms; bus hop of the commands p50 {:.3} ms p99 {:.3} ms",
+            rtt.p50_ms, rtt.p99_ms, monitor.pongs_received, monitor.clock_offset_ms, bus_hop.p50_ms, bus_hop.p99_ms
+        );
         medians.push(p50);
         p99s.push(p99);
     }
     medians.sort_by(f64::total_cmp);
     p99s.sort_by(f64::total_cmp);
     println!(
-        "leader command -> servoJ on the wire: p50 {:.3} ms, p99 {:.3} ms (medians over runs)",
+        "leader command -> servoJ on the wire (latency monitor's clock): p50 {:.3} ms, p99 {:.3} ms (medians over runs)",
         medians[medians.len() / 2],
         p99s[p99s.len() / 2]
     );
     Ok(())
 }
 
-async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64>, u64, u64)> {
+/// What one run measured.
+struct Run {
+    /// Leader command stamp (on the follower's clock) → servoJ target written to the socket.
+    latencies_ns: Vec<i64>,
+    servo_sent: u64,
+    commands: u64,
+    /// The follower monitor's view of the link at the end of the run.
+    monitor: v1::LinkStats,
+    /// The commands' bus hop as the follower's subscriber recorded it (offset-corrected).
+    bus_hop: v1::LatencySummary,
+}
+
+async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<Run> {
     let controller = UrControllerConfig {
         address: args.address.parse().context("--address")?,
         series,
@@ -75,6 +100,13 @@ async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64
     let port = free_loopback_port()?;
     let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await?;
     let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await?;
+    let shutdown = Shutdown::new();
+    let follower_monitor = LatencyMonitor::new(Site::Follower, MonitorConfig::default());
+    let monitor = follower_monitor.handle();
+    let monitors = [
+        tokio::spawn(follower_monitor.run(follower.clone(), shutdown.clone())),
+        tokio::spawn(LatencyMonitor::new(Site::Leader, MonitorConfig::default()).run(leader.clone(), shutdown.clone())),
+    ];
     let model = Model::ur5_allegro().map_err(|e| anyhow::anyhow!("{e}"))?;
     let q = runner.twin().with(|t| t.arm_state().q_rad);
     let mut full = model.reference_configuration();
@@ -94,13 +126,17 @@ async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64
     let mut service = ArmControlService::new(cfg)?;
     let counters = service.counters();
     let driver_rx = service.driver_handle();
-    let shutdown = Shutdown::new();
     let task = tokio::spawn(service.run(follower.clone(), shutdown.clone()));
     let driver =
         tokio::time::timeout(Duration::from_secs(60), driver_rx).await.context("driver start")?.context("driver")?;
     let t0 = Instant::now();
     while !driver.is_ready() {
         anyhow::ensure!(t0.elapsed() < Duration::from_secs(60), "the driver did not become ready");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // No figure before the monitor knows the leader's clock.
+    while follower.clock().get(Site::Leader).is_none() {
+        anyhow::ensure!(t0.elapsed() < Duration::from_secs(60), "the latency monitor estimated no clock offset");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let publisher = leader.publisher(&keys::ARM_COMMAND, "operator").await?;
@@ -130,8 +166,20 @@ async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64
     }
     let lat = driver.take_latencies_ns();
     let sent = counters.servo_sent.load(Ordering::Relaxed);
+    let link = monitor.link(Site::Leader);
+    let command_key = keys::ARM_COMMAND.key();
+    let bus_hop = follower
+        .registry()
+        .snapshot()
+        .into_iter()
+        .find(|s| s.key == command_key)
+        .and_then(|s| s.latency)
+        .unwrap_or_default();
     shutdown.trigger();
     let _ = tokio::time::timeout(Duration::from_secs(30), task).await;
+    for m in monitors {
+        let _ = tokio::time::timeout(Duration::from_secs(10), m).await;
+    }
     drop(driver);
     let _ = leader.close().await;
     let _ = follower.close().await;
@@ -140,5 +188,5 @@ async fn one_run(args: &BenchArmArgs, series: Series) -> anyhow::Result<(Vec<i64
         runner.stop();
     })
     .await?;
-    Ok((lat, sent, commands))
+    Ok(Run { latencies_ns: lat, servo_sent: sent, commands, monitor: link, bus_hop })
 }
