@@ -315,7 +315,7 @@ fn box_surface_distance(gt: &teleop_sim::GroundTruth, p: &Vector3<f64>) -> f64 {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
-#[ignore = "flaky under load: the contact detector places a reading with the newest hand state, not the one at the reading's time, and a loaded run put two contacts 90 mm off; run with --ignored"]
+#[ignore = "contacts are now placed with the postures of the reading's time (was 90 mm off), but a loaded run still put them 5-15 mm from the box (bound 5 mm): cause not yet found; run with --ignored"]
 async fn finger_commands_close_the_hand_on_the_box_and_contacts_reach_the_gp() {
     let rig = Rig::new("127.0.0.101", |_, _| {}).await;
     let contacts =
