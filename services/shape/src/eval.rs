@@ -338,8 +338,8 @@ impl FieldEvaluator {
         let q = &self.quadratic;
         t.value += q.value(c);
         let g = q.gradient(c);
-        for a in 0..3 {
-            t.grad[a] += g[a];
+        for (tg, qg) in t.grad.iter_mut().zip(g) {
+            *tg += qg;
         }
         for d in [0, 3, 5] {
             t.hess[d] += 2.0 * q.q;
