@@ -144,7 +144,10 @@ try {
   const rev0 = s.mesh.revision;
   await waitFor(page, 'a reconstructed mesh with variance', (rev0) => {
     const m = window.__vr.mesh;
-    return m.visible && !m.isPrior && m.revision > rev0 + 2 && m.varianceMin < 0.3 && m.varianceMax > 0.7 && !window.__vr.prior.visible;
+    // Low enough that some of the mesh is clearly blue: the first meshes after a contact only
+    // dip to ~0.25 (the mesh has not yet reached the contacts), and a loaded machine can take
+    // its screenshot at exactly that moment.
+    return m.visible && !m.isPrior && m.revision > rev0 + 2 && m.varianceMin < 0.1 && m.varianceMax > 0.7 && !window.__vr.prior.visible;
   }, rev0, 90_000);
   s = await page.evaluate(() => window.__vr);
   check('mesh replaced the prior hemisphere', s.mesh.visible && !s.prior.visible, `revision ${s.mesh.revision}, ${s.mesh.triangles} triangles`);

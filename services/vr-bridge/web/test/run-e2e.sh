@@ -22,6 +22,9 @@ if [ -z "${TELEOP:-}" ]; then
 fi
 
 log="$artifacts/demo.log"
+# A previous run's log would hand its (dead) address to the loop below before the new demo's
+# redirection truncates the file: the background job opens it asynchronously.
+rm -f "$log"
 cd "$repo"
 "$TELEOP" demo --synthetic-scene --vr-listen 127.0.0.1:0 --duration 900 > "$log" 2>&1 &
 demo=$!
