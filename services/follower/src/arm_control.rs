@@ -165,10 +165,6 @@ struct Accepted {
     hold: bool,
     seq: u64,
     stamp_ns: i64,
-    /// Its stamp on this host's clock (the latency monitor's offset estimate applied).
-    stamp_local_ns: i64,
-    /// Whether a servo target derived from it was handed to the driver already.
-    stamp_used: bool,
     /// Controller time when it arrived.
     arrival_s: f64,
     solved: bool,
@@ -180,9 +176,6 @@ pub struct IncomingCommand<'a> {
     pub msg: &'a v1::ArmCommand,
     /// Age of its stamp on arrival, corrected for the clock offset (s).
     pub age_s: f64,
-    /// Its stamp on this host's clock (ns since the epoch, corrected for the clock offset the
-    /// latency monitor estimated): what the driver's command-to-wire latency counts from.
-    pub stamp_local_ns: i64,
 }
 
 /// The output of one cycle.
@@ -344,8 +337,6 @@ impl ArmCore {
             hold: c.msg.hold,
             seq: h.seq,
             stamp_ns: h.stamp_ns,
-            stamp_local_ns: c.stamp_local_ns,
-            stamp_used: false,
             arrival_s: self.now_s,
             solved: false,
         });
@@ -443,14 +434,7 @@ impl ArmCore {
         let mut stamp = 0;
         if mode == v1::ArmMode::Running {
             self.solve();
-            // The latency is counted for the first target derived from a command only: later
-            // cycles that reuse it would count the time it waited for its successor.
-            if let Some(c) = self.cmd.as_mut()
-                && !c.stamp_used
-            {
-                c.stamp_used = true;
-                stamp = c.stamp_local_ns;
-            }
+            stamp = self.cmd.as_ref().map_or(0, |c| c.stamp_ns);
         } else {
             // Hold and stop: decelerate to the stopping point at the acceleration limit.
             self.goal = None;
@@ -635,14 +619,13 @@ impl Service for ArmControlService {
             tokio::select! {
                 () = shutdown.wait() => break,
                 msg = commands.recv() => {
-                    let (age_s, stamp_local_ns) = msg.header.as_ref().map_or((f64::INFINITY, 0), |h| {
+                    let age_s = msg.header.as_ref().map_or(f64::INFINITY, |h| {
                         let corr = clock.correction(keys::site_of(&h.source_id), keys::Site::Follower);
-                        let local = h.stamp_ns - corr;
                         #[allow(clippy::cast_precision_loss)]
-                        let age = (teleop_bus::clock::now_ns() - local) as f64 * 1e-9;
-                        (age, local)
+                        let age = (teleop_bus::clock::now_ns() - (h.stamp_ns - corr)) as f64 * 1e-9;
+                        age
                     });
-                    core.on_command(&IncomingCommand { msg: &msg, age_s, stamp_local_ns });
+                    core.on_command(&IncomingCommand { msg: &msg, age_s });
                 }
                 Some(e) = events.recv() => core.on_driver_event(&e),
                 changed = states.changed() => {

@@ -16,11 +16,9 @@
 //! What is emulated and what is not: the register-based control program of the `ur_rtde`
 //! family (recognised by its register protocol; other URScript programs are refused with a
 //! text message, as no URScript interpreter is embedded), servoJ, speedJ, speed stop, servo
-//! stop, stopJ, the RTDE input watchdog and stop script. servoJ follows its target through
-//! the controller's servo filter, parametrised by its lookahead time and gain (range-checked;
-//! it trails a moving target by the lookahead time, as a real controller does), then through
-//! the twin's joint limits (velocity and acceleration). Currents, temperatures and voltages
-//! are nominal constants.
+//! stop, stopJ, the RTDE input watchdog and stop script. servoJ's lookahead and gain are
+//! range-checked, and the twin's own joint servo (velocity and acceleration limited)
+//! provides the tracking. Currents, temperatures and voltages are nominal constants.
 
 mod cycle;
 mod dashboard_server;

@@ -27,17 +27,8 @@ pub struct Setpoint {
 pub enum Motion {
     /// No new targets: the arm holds the last one.
     Hold,
-    /// servoJ: the newest target wins, and the joints reach it through the controller's
-    /// servo filter ([`ServoFilter`]), whose state (position, velocity) is kept here.
-    Servo {
-        target_rad: [f64; ARM_DOF],
-        /// The target of the previous cycle: servoj moves its set point from it to the new
-        /// one over the cycle (the command's time `t`), not in a jump at its start.
-        from_rad: [f64; ARM_DOF],
-        filter: ServoFilter,
-        q_rad: [f64; ARM_DOF],
-        qd_rad_s: [f64; ARM_DOF],
-    },
+    /// servoJ: the newest target wins.
+    Servo { q_rad: [f64; ARM_DOF] },
     /// speedJ: ramp to `qd_goal` with `acceleration`.
     Speed { qd_goal: [f64; ARM_DOF], acceleration: f64, q_rad: [f64; ARM_DOF], qd_rad_s: [f64; ARM_DOF] },
     /// stopJ-like deceleration, all joints stopping together.
@@ -60,11 +51,7 @@ impl Motion {
     pub fn advance(&mut self, dt: f64) -> Option<[f64; ARM_DOF]> {
         match self {
             Self::Hold => None,
-            Self::Servo { target_rad, from_rad, filter, q_rad, qd_rad_s } => {
-                filter.advance(from_rad, target_rad, q_rad, qd_rad_s, dt);
-                *from_rad = *target_rad;
-                Some(*q_rad)
-            }
+            Self::Servo { q_rad } => Some(*q_rad),
             Self::Speed { qd_goal, acceleration, q_rad, qd_rad_s } => {
                 let dv = *acceleration * dt;
                 for i in 0..ARM_DOF {
@@ -93,61 +80,6 @@ impl Motion {
             Self::Hold => true,
             Self::Stop { qd_rad_s, .. } => qd_rad_s.iter().all(|v| *v == 0.0),
             _ => false,
-        }
-    }
-}
-
-/// How servoJ follows its target on a UR controller: the target is the set point of a
-/// second-order servo whose stiffness is `gain` (1/s²) and which, as the script manual puts
-/// it, projects the current position forward by `lookahead_time` with the current velocity:
-/// q̈ = gain · (q_target − (q + lookahead_time · q̇)).
-///
-/// On a target moving at constant speed this trails it by exactly `lookahead_time` (gain ·
-/// lookahead · q̇ = gain · (q_target − q) at q̈ = 0), the delay measured on real controllers
-/// (servoj(…, lookahead_time = 0.03, gain = 1200) trails a 500 Hz stream by about 30 ms plus
-/// the communication cycles); a longer lookahead damps more (no overshoot), a higher gain
-/// settles faster. The damping ratio is gain · lookahead / (2 √gain): 0.87 at the defaults
-/// (0.1 s, 300). Being a low-pass of the stream, it also smooths the jitter of targets that
-/// reach the controller one cycle early or late.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ServoFilter {
-    pub lookahead_s: f64,
-    pub gain: f64,
-}
-
-impl ServoFilter {
-    /// Integration step (s): the filter is integrated below the controller cycle, so that its
-    /// response does not depend on whether the controller runs at 125 or 500 Hz.
-    const STEP_S: f64 = 2.5e-4;
-
-    /// Advances the servo state (`q`, `qd`) over one cycle of `dt` s, its set point moving
-    /// linearly from `from` to `target` over the cycle.
-    #[allow(clippy::needless_range_loop)] // parallel arrays indexed by joint
-    pub fn advance(
-        &self,
-        from: &[f64; ARM_DOF],
-        target: &[f64; ARM_DOF],
-        q: &mut [f64; ARM_DOF],
-        qd: &mut [f64; ARM_DOF],
-        dt: f64,
-    ) {
-        if !(dt.is_finite() && dt > 0.0) {
-            return;
-        }
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        let n = (dt / Self::STEP_S).ceil().clamp(1.0, 1e4) as usize;
-        #[allow(clippy::cast_precision_loss)]
-        let h = dt / n as f64;
-        for k in 1..=n {
-            #[allow(clippy::cast_precision_loss)]
-            let alpha = k as f64 / n as f64;
-            for i in 0..ARM_DOF {
-                let set = from[i] + alpha * (target[i] - from[i]);
-                let qdd = self.gain * (set - (q[i] + self.lookahead_s * qd[i]));
-                // Semi-implicit Euler: stable far beyond the stiffest setting (√2000 · h ≈ 0.01).
-                qd[i] += qdd * h;
-                q[i] += qd[i] * h;
-            }
         }
     }
 }
@@ -276,14 +208,6 @@ impl ControlProgram {
                 return Step { target: None, end: Some(ProgramEnd::Watchdog { period_s: period }) };
             }
         }
-        // The joints' own limits (speed, acceleration, range) act after the servo: where they
-        // held the arm back, the servo goes on from where the joints are, not where it wished.
-        if let Motion::Servo { q_rad, qd_rad_s, .. } = &mut self.motion
-            && q_rad.iter().zip(&setpoint.q_rad).any(|(a, b)| (a - b).abs() > 1e-9)
-        {
-            *q_rad = setpoint.q_rad;
-            *qd_rad_s = setpoint.qd_rad_s;
-        }
         let code = regs.input_int[self.offset_int];
         let mut end = None;
         if cmd::is_streaming(code) {
@@ -331,24 +255,7 @@ impl ControlProgram {
                     return Some(ProgramEnd::Error("servoj: target is not finite".into()));
                 }
                 self.servo_cycles += 1;
-                let filter = ServoFilter { lookahead_s: lookahead, gain };
-                match &mut self.motion {
-                    Motion::Servo { target_rad, filter: f, .. } => {
-                        *target_rad = q;
-                        *f = filter;
-                    }
-                    _ => {
-                        // Servoing starts from where the joints are, at their speed.
-                        let from = self.current(setpoint);
-                        self.motion = Motion::Servo {
-                            target_rad: q,
-                            from_rad: from.q_rad,
-                            filter,
-                            q_rad: from.q_rad,
-                            qd_rad_s: from.qd_rad_s,
-                        };
-                    }
-                }
+                self.motion = Motion::Servo { q_rad: q };
                 None
             }
             cmd::SPEEDJ => {
@@ -402,9 +309,9 @@ impl ControlProgram {
     /// otherwise.
     fn current(&self, setpoint: &Setpoint) -> Setpoint {
         match &self.motion {
-            Motion::Speed { q_rad, qd_rad_s, .. }
-            | Motion::Stop { q_rad, qd_rad_s, .. }
-            | Motion::Servo { q_rad, qd_rad_s, .. } => Setpoint { q_rad: *q_rad, qd_rad_s: *qd_rad_s },
+            Motion::Speed { q_rad, qd_rad_s, .. } | Motion::Stop { q_rad, qd_rad_s, .. } => {
+                Setpoint { q_rad: *q_rad, qd_rad_s: *qd_rad_s }
+            }
             _ => *setpoint,
         }
     }
@@ -449,9 +356,7 @@ mod tests {
         r.input_double[24 + args::SERVOJ_GAIN] = 300.0;
         r.input_int_written_s[24] = 0.0;
         let s = p.step(&mut r, &still(), 0.0, 0.008);
-        // Through the servo filter: on its way, not there in one cycle.
-        let first = s.target.expect("a servo target");
-        assert!(first.iter().zip([0.1, 0.2, 0.3, 0.4, 0.5, 0.6]).all(|(q, t)| *q > 0.0 && *q < 0.1 * t));
+        assert_eq!(s.target, Some([0.1, 0.2, 0.3, 0.4, 0.5, 0.6]));
         assert_eq!(r.output_int[24], handshake::READY);
         // A synchronous stop from a moving setpoint answers "done" only once stopped.
         r.input_int[24] = cmd::STOPJ;
@@ -478,57 +383,6 @@ mod tests {
         r.input_int[24] = cmd::NONE;
         p.step(&mut r, &moving, 0.0, 0.008);
         assert_eq!(r.output_int[24], handshake::READY);
-    }
-
-    /// The servo filter alone, on a target path sampled once per cycle.
-    fn servo_path(hz: f64, filter: ServoFilter, seconds: f64, path: impl Fn(f64) -> f64) -> Vec<(f64, f64)> {
-        let dt = 1.0 / hz;
-        let (mut q, mut qd) = ([path(0.0); ARM_DOF], [0.0; ARM_DOF]);
-        let mut from = q;
-        let mut out = Vec::new();
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        let cycles = (seconds * hz) as usize;
-        for k in 1..=cycles {
-            let t = k as f64 * dt;
-            let target = [path(t); ARM_DOF];
-            filter.advance(&from, &target, &mut q, &mut qd, dt);
-            from = target;
-            out.push((t, q[0]));
-        }
-        out
-    }
-
-    #[test]
-    fn servoj_trails_a_moving_target_by_its_lookahead_time_at_both_cycles() {
-        for hz in [125.0, 500.0] {
-            for (lookahead, gain) in [(0.1, 300.0), (0.03, 2000.0), (0.2, 100.0)] {
-                let filter = ServoFilter { lookahead_s: lookahead, gain };
-                let v = 0.2;
-                let out = servo_path(hz, filter, 4.0, |t| v * t);
-                // After the transient (several time constants), q(t) = v (t − lookahead), within
-                // the filter's integration step.
-                let (t, q) = *out.last().expect("samples");
-                let lag = t - q / v;
-                assert!((lag - lookahead).abs() < 5e-4, "{hz} Hz, {lookahead} s / {gain}: lag {lag}");
-            }
-        }
-    }
-
-    #[test]
-    fn servoj_settles_on_a_held_target_without_overshoot_at_the_defaults() {
-        let filter = ServoFilter { lookahead_s: 0.1, gain: 300.0 };
-        let out = servo_path(125.0, filter, 2.0, |t| if t > 0.0 { 0.05 } else { 0.0 });
-        let peak = out.iter().map(|s| s.1).fold(f64::MIN, f64::max);
-        // Damping ratio 0.87: an overshoot of e^(−πζ/√(1−ζ²)) ≈ 0.4 % of the step.
-        assert!(peak < 0.05 * 1.006, "peak {peak}");
-        let end = out.last().expect("samples").1;
-        assert!((end - 0.05).abs() < 1e-6, "end {end}");
-        // A sine through the filter: the same constant delay, and the amplitude within 0.3 %.
-        let w = 2.0 * std::f64::consts::PI * 0.2;
-        let out = servo_path(125.0, filter, 10.0, |t| 0.1 * (w * t).sin());
-        let worst =
-            out.iter().filter(|s| s.0 > 3.0).map(|(t, q)| (q - 0.1 * (w * (t - 0.1)).sin()).abs()).fold(0.0, f64::max);
-        assert!(worst < 4e-4, "worst {worst} rad from the target delayed by the lookahead time");
     }
 
     #[test]
