@@ -186,13 +186,18 @@ impl Rig {
         }
     }
 
-    /// Closes the hand on the box once the arm is there (sim time past approach + descent).
-    async fn grasp(&self) {
+    /// Waits until the arm is at the grasp pose (sim time past approach + descent).
+    async fn wait_arm_settled(&self) {
         let t0 = Instant::now();
         while self.twin().with(|t| t.time_s()) < self.arm_start_s + ARM_SETTLED_S {
             assert!(t0.elapsed() < WAIT, "the twin did not run to the grasp pose");
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
+    }
+
+    /// Closes the hand on the box once the arm is there.
+    async fn grasp(&self) {
+        self.wait_arm_settled().await;
         // Close slowly (about 4 s of wall time): a contact is placed with the newest measured
         // posture, which on a loaded machine may lag the reading by tens of milliseconds.
         for k in 1..=40 {
@@ -599,5 +604,125 @@ async fn garbage_on_the_device_links_crashes_neither_end() {
         }
     }
     assert_eq!(rig.hand_counters.bad_commands.load(Relaxed), 0);
+    rig.stop().await;
+}
+
+/// The leader site's own pipeline on the rig's leader bus: the simulated Virtuose and HGlove
+/// (a glove finger yields to the force it renders, like an operator's finger), the operator
+/// mapping (glove angles → hand commands) and the haptic rendering (finger forces → glove),
+/// in place of the rig's scripted hand commands.
+struct LeaderSite {
+    sim: teleop_virtuose::SimHandle,
+    shutdown: Shutdown,
+    tasks: Vec<Task>,
+}
+
+impl LeaderSite {
+    async fn start(rig: &Rig, haptics: teleop_leader::HapticsConfig) -> Self {
+        rig.commanding.store(false, Relaxed);
+        let (devices, sim) = teleop_virtuose::DevicesService::simulated(teleop_virtuose::DevicesConfig::default());
+        sim.set_dead_man(true);
+        let (operator, haptics) =
+            teleop_leader::leader_services(teleop_leader::OperatorConfig::default(), haptics, None).expect("leader");
+        let shutdown = Shutdown::new();
+        let tasks: Vec<Task> = vec![
+            tokio::spawn(devices.run(rig.leader.clone(), shutdown.clone())),
+            tokio::spawn(operator.run(rig.leader.clone(), shutdown.clone())),
+            tokio::spawn(haptics.run(rig.leader.clone(), shutdown.clone())),
+        ];
+        Self { sim, shutdown, tasks }
+    }
+
+    /// The operator's fingers at `closed` (0 open … 1 fist). With no calibration on file the
+    /// operator's glove reads 0 rad open and 1 rad at the fist on every angle, so the raw
+    /// angles are the closedness itself; the mapping turns them into [`glove`]'s angles.
+    fn set_glove(&self, closed: f64) {
+        self.sim.set_glove_angles([[closed.clamp(0.0, 1.2); 3]; 3]);
+    }
+
+    async fn stop(self) {
+        self.shutdown.trigger();
+        for t in self.tasks {
+            let r = tokio::time::timeout(WAIT, t).await.expect("leader service stops in time").expect("leader task");
+            assert!(r.is_ok(), "leader service ended with {r:?}");
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn with_passivity_the_glove_renders_the_grasp_without_chatter() {
+    // The whole finger loop with the leader's default rendering (passivity on): the glove's
+    // fingers close the twin's hand on the box, the fingertips' forces and energy come back,
+    // and the glove fingers yield to what they render, so energy flows both ways. The glove
+    // must then render what the fingertips feel, through the touch, the squeeze and the hold,
+    // without the observer's damper cutting the force in and out.
+    let rig = Rig::new("127.0.0.106", |_, _| {}).await;
+    let haptics = teleop_leader::HapticsConfig::default();
+    assert!(haptics.finger.passivity, "the leader's default rendering has passivity on");
+    let (gain, limit) = (haptics.finger.gain, haptics.finger.limit_n);
+    let sources = haptics.glove_sources;
+    let leader = LeaderSite::start(&rig, haptics).await;
+    let states = rig.hand_states().await;
+    let forces = rig.leader.subscriber(&keys::FINGER_FORCES, SubscribeOptions::latest()).await.expect("forces");
+    rig.wait_mode(&states, v1::HandMode::Running).await;
+    rig.wait_arm_settled().await;
+    let glove_forces = |f: &v1::FingerForces| {
+        [0, 1, 2].map(|g| (gain * f.normal_force_n.get(sources[g]).copied().unwrap_or(0.0)).clamp(0.0, limit))
+    };
+    // Close the glove over 4 s and hold the fist for 3 s, sampling what the glove renders
+    // and what the fingertips want every 5 ms: the touch, the squeeze and the hold.
+    let (mut rendered, mut tactile) = (vec![Vec::new(); 3], vec![Vec::new(); 3]);
+    let t1 = Instant::now();
+    let mut touched = 0.0_f64;
+    while t1.elapsed() < Duration::from_secs(7) {
+        leader.set_glove(t1.elapsed().as_secs_f64() / 4.0);
+        let r = leader.sim.snapshot().rendered_finger_forces_n;
+        if let Some(f) = forces.latest().filter(|f| !f.stale) {
+            let t = glove_forces(&f);
+            touched = t.into_iter().fold(touched, f64::max);
+            for g in 0..3 {
+                rendered[g].push(r[g]);
+                tactile[g].push(t[g]);
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    eprintln!("largest glove force wanted: {touched:.3} N");
+    assert!(touched > 0.1, "no glove finger's fingertip touched the box (largest force {touched:.3} N)");
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(0.0)
+    };
+    let sd = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len().max(1) as f64;
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt()
+    };
+    for g in 0..3 {
+        let (r, t) = (&rendered[g], &tactile[g]);
+        assert!(r.len() > 200, "glove finger {g}: only {} samples in 7 s", r.len());
+        // Sample by sample the rendered force lags the message it follows by a few ms (its
+        // low-pass): medians keep a contact's onset or release from counting as a misfit.
+        let mut misfit: Vec<f64> = r.iter().zip(t).map(|(r, t)| (r - t).abs()).collect();
+        let (misfit, level) = (median(&mut misfit), median(&mut t.clone()));
+        let (sd_r, sd_t) = (sd(r), sd(t));
+        let (peak_r, peak_t) = (r.iter().copied().fold(0.0, f64::max), t.iter().copied().fold(0.0, f64::max));
+        eprintln!(
+            "glove finger {g}: wanted {level:.3} N (sd {sd_t:.3}, peak {peak_t:.3}), rendered off by {misfit:.4} N (sd {sd_r:.3}, peak {peak_r:.3}), {} samples",
+            r.len()
+        );
+        assert!(
+            peak_r >= 0.8 * peak_t,
+            "glove finger {g}: the touch's {peak_t:.3} N was rendered as at most {peak_r:.3} N"
+        );
+        assert!(
+            misfit <= 0.1 * level + 0.005,
+            "glove finger {g}: rendered force off by {misfit:.4} N from a wanted {level:.3} N"
+        );
+        assert!(
+            sd_r <= 1.2 * sd_t + 0.02,
+            "glove finger {g}: the rendered force oscillates (sd {sd_r:.3} N; the fingertip's sd {sd_t:.3} N)"
+        );
+    }
+    leader.stop().await;
     rig.stop().await;
 }
