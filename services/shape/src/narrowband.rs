@@ -26,8 +26,9 @@
 //! box, so it would prove nothing at any block size. The Taylor model cancels what the
 //! weights cancel. Blocks are tested at 8 then 4 cells on a side, each with one pass over
 //! the contacts; each model, re-expanded about its children's centres, first screens them
-//! without another pass, and the 2-cell blocks (the unit marching cubes visits) are decided
-//! that way only.
+//! without another pass; the 2-cell blocks, and then the cells of the unresolved ones (the
+//! unit marching cubes visits), are decided that way only. Only the corners of the visited
+//! cells are evaluated.
 
 use rayon::prelude::*;
 
@@ -39,13 +40,13 @@ use crate::{
 /// Cells per side of the blocks marching cubes visits.
 const FINE: usize = 2;
 /// Block sizes tested, coarse to fine: each level tests only the children of the blocks the
-/// level above could not resolve; the last is the marching cubes' activity unit.
+/// level above could not resolve; the last level's blocks are split into cells.
 const LEVELS: [usize; 3] = [8, 4, FINE];
 
-/// Which cells marching cubes must visit: a flag per fine block.
+/// Which cells marching cubes must visit: a flag per cell.
 #[derive(Debug, Clone)]
 pub struct ActiveCells {
-    blocks: [usize; 3],
+    cells: [usize; 3],
     active: Vec<bool>,
 }
 
@@ -53,18 +54,18 @@ impl ActiveCells {
     /// Every cell (dense sampling).
     #[must_use]
     pub fn all(grid: &GridSpec) -> Self {
-        let blocks = grid.cells().map(|c| c.div_ceil(FINE));
-        Self { blocks, active: vec![true; blocks[0] * blocks[1] * blocks[2]] }
+        let cells = grid.cells();
+        Self { cells, active: vec![true; cells[0] * cells[1] * cells[2]] }
     }
 
     #[inline]
     #[must_use]
     pub fn is_active(&self, i: usize, j: usize, k: usize) -> bool {
-        self.active[i / FINE + self.blocks[0] * (j / FINE + self.blocks[1] * (k / FINE))]
+        self.active[i + self.cells[0] * (j + self.cells[1] * k)]
     }
 
     #[must_use]
-    pub fn active_blocks(&self) -> usize {
+    pub fn active_cells(&self) -> usize {
         self.active.iter().filter(|a| **a).count()
     }
 }
@@ -76,6 +77,9 @@ pub struct SamplingStats {
     pub coarse_unresolved: usize,
     pub fine_blocks_tested: usize,
     pub fine_active: usize,
+    /// Cells of the active fine blocks the same models could not resolve either: the cells
+    /// marching cubes visits, whose corners are the samples evaluated.
+    pub cells_active: usize,
     pub points_evaluated: usize,
 }
 
@@ -87,6 +91,10 @@ pub struct SampledField {
     pub active: ActiveCells,
     pub stats: SamplingStats,
 }
+
+/// Marks a cell (rather than a fine block) in the last level's output; grid coordinates are
+/// far below this bit.
+const CELL_TAG: usize = 1 << (usize::BITS - 2);
 
 /// Points per rayon task: large enough to amortise the dispatch, small enough to balance.
 const CHUNK: usize = 256;
@@ -145,17 +153,23 @@ fn may_cross_in(ev: &FieldEvaluator, model: &BlockModel, centre: [f64; 3], half:
     !(bounds.lower > 0.0 || bounds.upper < 0.0)
 }
 
-/// Only the samples of blocks where the zero level set may pass.
+/// Only the samples of cells where the zero level set may pass.
 #[must_use]
 pub fn sample_narrow_band(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField {
+    sample_narrow_band_with(ev, grid, true)
+}
+
+/// [`sample_narrow_band`], optionally without the last split of the fine blocks into cells
+/// (every cell of an unresolved fine block visited): the benchmark's side-by-side reference.
+#[must_use]
+pub fn sample_narrow_band_with(ev: &FieldEvaluator, grid: &GridSpec, split_cells: bool) -> SampledField {
     let cells = grid.cells();
-    let nf = cells.map(|c| c.div_ceil(FINE));
     let nt = cells.map(|c| c.div_ceil(LEVELS[0]));
     let mut candidates: Vec<[usize; 3]> =
         (0..nt[2]).flat_map(|k| (0..nt[1]).flat_map(move |j| (0..nt[0]).map(move |i| [i, j, k]))).collect();
     let mut tested = [0; LEVELS.len()];
     let mut unresolved_counts = [0; LEVELS.len()];
-    let mut active_fine = Vec::new();
+    let mut active_cells: Vec<[usize; 3]> = Vec::new();
     for (level, &size) in LEVELS.iter().enumerate() {
         tested[level] = candidates.len();
         let child = LEVELS[level + 1];
@@ -181,34 +195,53 @@ pub fn sample_narrow_band(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField 
                 if !may_cross_in(ev, &model, centre, half) {
                     return None;
                 }
-                Some(
-                    children(*b)
-                        .filter(|f| {
-                            let (lo, hi) = block_cells(grid, *f, child);
-                            let (centre, half) = sample_box(grid, lo, hi);
-                            may_cross_in(ev, &model, centre, half)
-                        })
-                        .collect(),
-                )
+                let unresolved = children(*b).filter(|f| {
+                    let (lo, hi) = block_cells(grid, *f, child);
+                    let (centre, half) = sample_box(grid, lo, hi);
+                    may_cross_in(ev, &model, centre, half)
+                });
+                if child != FINE {
+                    return Some(unresolved.collect());
+                }
+                // Last level: the unresolved fine blocks go on as their unresolved cells,
+                // screened by the same model (the samples of a resolved cell are needed
+                // only if a neighbouring cell is visited).
+                let mut out = Vec::new();
+                for f in unresolved {
+                    out.push(f);
+                    let (lo, hi) = block_cells(grid, f, FINE);
+                    for k in lo[2]..hi[2] {
+                        for j in lo[1]..hi[1] {
+                            for i in lo[0]..hi[0] {
+                                let (centre, half) = sample_box(grid, [i, j, k], [i + 1, j + 1, k + 1]);
+                                if !split_cells || may_cross_in(ev, &model, centre, half) {
+                                    out.push([i, j, k].map(|c| c | CELL_TAG));
+                                }
+                            }
+                        }
+                    }
+                }
+                Some(out)
             })
             .collect();
         unresolved_counts[level] = per_block.iter().filter(|u| u.is_some()).count();
         candidates = per_block.into_iter().flatten().flatten().collect();
         if child == FINE {
             tested[level + 1] = unresolved_counts[level] * per * per * per;
-            unresolved_counts[level + 1] = candidates.len();
-            active_fine = std::mem::take(&mut candidates);
+            let (cells_found, blocks): (Vec<[usize; 3]>, Vec<[usize; 3]>) =
+                candidates.drain(..).partition(|c| c[0] & CELL_TAG != 0);
+            unresolved_counts[level + 1] = blocks.len();
+            active_cells = cells_found.into_iter().map(|c| c.map(|v| v & !CELL_TAG)).collect();
             break;
         }
     }
-    let mut active = vec![false; nf[0] * nf[1] * nf[2]];
+    let mut active = vec![false; cells[0] * cells[1] * cells[2]];
     let mut needed = vec![false; grid.len()];
-    for b in &active_fine {
-        active[b[0] + nf[0] * (b[1] + nf[1] * b[2])] = true;
-        let (lo, hi) = block_cells(grid, *b, FINE);
-        for k in lo[2]..=hi[2] {
-            for j in lo[1]..=hi[1] {
-                for i in lo[0]..=hi[0] {
+    for c in &active_cells {
+        active[c[0] + cells[0] * (c[1] + cells[1] * c[2])] = true;
+        for k in c[2]..=c[2] + 1 {
+            for j in c[1]..=c[1] + 1 {
+                for i in c[0]..=c[0] + 1 {
                     needed[grid.index(i, j, k)] = true;
                 }
             }
@@ -219,12 +252,13 @@ pub fn sample_narrow_band(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField 
     evaluate_indices(ev, grid, &indices, &mut values);
     SampledField {
         values,
-        active: ActiveCells { blocks: nf, active },
+        active: ActiveCells { cells, active },
         stats: SamplingStats {
             coarse_blocks: tested[0],
             coarse_unresolved: unresolved_counts[0],
             fine_blocks_tested: tested[LEVELS.len() - 1],
-            fine_active: active_fine.len(),
+            fine_active: unresolved_counts[LEVELS.len() - 1],
+            cells_active: active_cells.len(),
             points_evaluated: indices.len(),
         },
     }

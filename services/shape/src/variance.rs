@@ -3,13 +3,15 @@
 //! Exact: σ²(x) = 1 − |L⁻¹ k(x)|² with the factor of all N contacts, N² flops per vertex.
 //! Approximate ([`VarianceMode::Local`]): the vertices are grouped in cubes of
 //! [`LOCAL_CELL_M`]; each cube conditions on the [`LOCAL_CONTACTS`] contacts nearest its
-//! centre only (its own small Cholesky factor). Conditioning on fewer observations can only
-//! raise the variance, so the approximation is an upper bound of the exact value.
-//! `teleop bench gp --approx-variance` measures its largest relative error against the
-//! exact variance on the same mesh. Measured on the bench's box: about 0.5 % at N = 300,
-//! but about 25 % at N = 1000, where the nearest contacts cover too small a part of the
-//! surface (distant contacts are not screened well enough by the near ones); a test bounds
-//! the error at 2 % for N = 400.
+//! centre plus [`LOCAL_ANCHORS`] contacts spread over the whole set (farthest-point order,
+//! the same for every cube), with its own small Cholesky factor. Conditioning on fewer
+//! observations can only raise the variance, so the approximation is an upper bound of the
+//! exact value. The anchors are what makes it hold up as N grows: with R as long as the
+//! region the kernel is smooth on the object's scale, and the nearest contacts alone leave
+//! the smooth part of the field under-determined (their largest relative error on the
+//! bench's box was 25 % at N = 1000). `teleop bench gp --approx-variance` and the
+//! `variance_sweep` example measure the largest relative error against the exact variance
+//! on the same mesh; tests bound it at 2 % for N = 300, 400 and 1000.
 
 use faer::{Mat, Par, Side};
 use rayon::prelude::*;
@@ -42,18 +44,46 @@ impl VarianceMode {
     }
 }
 
-/// Contacts each cube of vertices conditions on in [`VarianceMode::Local`].
-pub const LOCAL_CONTACTS: usize = 160;
+/// Nearest contacts each cube of vertices conditions on in [`VarianceMode::Local`].
+pub const LOCAL_CONTACTS: usize = 200;
+/// Contacts spread over the whole set (farthest-point order) that every cube also
+/// conditions on.
+pub const LOCAL_ANCHORS: usize = 64;
 /// Edge of the cubes vertices are grouped in (m).
 pub const LOCAL_CELL_M: f64 = 0.03;
+
+/// The knobs of [`VarianceMode::Local`]: each cube of `cell_m` conditions on its `nearest`
+/// contacts plus `anchors` contacts shared by all cubes. The anchors carry what the near
+/// contacts cannot: with R as long as the region, the kernel's smooth (polynomial) part is
+/// pinned by contacts all over the object. Measured at N = 1000, 64³ (three contact sets):
+/// 160 nearest alone 23–26 %; 160 + 48 anchors 4–5 %; 200 + 64 (the default) 0.7–1.1 %.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalParams {
+    pub nearest: usize,
+    pub anchors: usize,
+    pub cell_m: f64,
+}
+
+impl Default for LocalParams {
+    fn default() -> Self {
+        Self { nearest: LOCAL_CONTACTS, anchors: LOCAL_ANCHORS, cell_m: LOCAL_CELL_M }
+    }
+}
+
+impl LocalParams {
+    /// Contacts each cube conditions on at most: at or below it, the local mode is exact.
+    #[must_use]
+    pub fn subset_size(&self) -> usize {
+        self.nearest + self.anchors
+    }
+}
 
 /// Variance of the latent surface function at each vertex.
 #[must_use]
 pub fn vertex_variance(gp: &GpSurface, vertices: &[[f64; 3]], mode: VarianceMode) -> Vec<f64> {
     match mode {
         VarianceMode::Exact => gp.variance_at(vertices),
-        VarianceMode::Local if gp.len() <= LOCAL_CONTACTS => gp.variance_at(vertices),
-        VarianceMode::Local => local_variance(gp, vertices),
+        VarianceMode::Local => local_variance(gp, vertices, &LocalParams::default()),
         VarianceMode::Skip => vec![1.0; vertices.len()],
     }
 }
@@ -64,14 +94,52 @@ pub fn max_relative_error(approx: &[f64], exact: &[f64]) -> f64 {
     approx.iter().zip(exact).filter(|(_, e)| **e > 0.0).map(|(a, e)| (a - e).abs() / e).fold(0.0, f64::max)
 }
 
-fn local_variance(gp: &GpSurface, vertices: &[[f64; 3]]) -> Vec<f64> {
+/// `count` contact indices in farthest-point order, from the contact farthest from the
+/// centroid: a deterministic spread over the whole set (O(count · N)).
+fn farthest_point_anchors(points: &[[f64; 3]], count: usize) -> Vec<usize> {
+    let n = points.len();
+    if n == 0 || count == 0 {
+        return Vec::new();
+    }
+    #[allow(clippy::cast_precision_loss)]
+    let inv = 1.0 / n as f64;
+    let centroid = [0, 1, 2].map(|a| points.iter().map(|p| p[a]).sum::<f64>() * inv);
+    let first = (0..n).max_by(|&a, &b| distance(points[a], centroid).total_cmp(&distance(points[b], centroid)));
+    let Some(first) = first else {
+        return Vec::new();
+    };
+    let mut chosen = vec![first];
+    let mut gap: Vec<f64> = points.iter().map(|p| distance(*p, points[first])).collect();
+    while chosen.len() < count.min(n) {
+        let Some(next) = (0..n).max_by(|&a, &b| gap[a].total_cmp(&gap[b])) else {
+            break;
+        };
+        if gap[next] <= 0.0 {
+            break;
+        }
+        chosen.push(next);
+        for (g, p) in gap.iter_mut().zip(points) {
+            *g = g.min(distance(*p, points[next]));
+        }
+    }
+    chosen
+}
+
+/// [`VarianceMode::Local`] with explicit knobs (the bench sweeps them). Exact when the GP
+/// has no more than [`LocalParams::subset_size`] contacts.
+#[must_use]
+pub fn local_variance(gp: &GpSurface, vertices: &[[f64; 3]], params: &LocalParams) -> Vec<f64> {
+    if gp.len() <= params.subset_size() || params.cell_m.is_nan() || params.cell_m <= 0.0 {
+        return gp.variance_at(vertices);
+    }
     // Group vertex indices by cube.
+    let cell = params.cell_m;
     let mut keyed: Vec<([i64; 3], u32)> = vertices
         .iter()
         .enumerate()
         .map(|(i, v)| {
             #[allow(clippy::cast_possible_truncation)]
-            let key = v.map(|c| (c / LOCAL_CELL_M).floor() as i64);
+            let key = v.map(|c| (c / cell).floor() as i64);
             #[allow(clippy::cast_possible_truncation)]
             (key, i as u32)
         })
@@ -88,22 +156,31 @@ fn local_variance(gp: &GpSurface, vertices: &[[f64; 3]]) -> Vec<f64> {
     let points = gp.points();
     let kernel = gp.kernel();
     let diag = gp.diagonal_noise();
+    let anchors = farthest_point_anchors(points, params.anchors);
+    let mut is_anchor = vec![false; points.len()];
+    for &a in &anchors {
+        is_anchor[a] = true;
+    }
     let per_group: Vec<Vec<(u32, f64)>> = groups
         .par_iter()
         .map(|g| {
             #[allow(clippy::cast_precision_loss)]
-            let centre = g[0].0.map(|c| (c as f64 + 0.5) * LOCAL_CELL_M);
+            let centre = g[0].0.map(|c| (c as f64 + 0.5) * cell);
             let mut order: Vec<(f64, u32)> = points
                 .iter()
                 .enumerate()
+                .filter(|(i, _)| !is_anchor[*i])
                 .map(|(i, p)| {
                     #[allow(clippy::cast_possible_truncation)]
                     (distance(*p, centre), i as u32)
                 })
                 .collect();
-            let m = LOCAL_CONTACTS.min(order.len());
-            order.select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
-            let subset: Vec<[f64; 3]> = order[..m].iter().map(|(_, i)| points[*i as usize]).collect();
+            let m = params.nearest.min(order.len());
+            if m > 0 {
+                order.select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
+            }
+            let subset: Vec<[f64; 3]> =
+                anchors.iter().map(|&a| points[a]).chain(order[..m].iter().map(|(_, i)| points[*i as usize])).collect();
             let xs: Vec<[f64; 3]> = g.iter().map(|(_, v)| vertices[*v as usize]).collect();
             let vars = conditioned_variance(&subset, &xs, kernel, diag);
             g.iter().map(|(_, v)| *v).zip(vars).collect()
@@ -178,6 +255,25 @@ impl ColourMap {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn anchors_are_distinct_and_spread() {
+        // A line of contacts 1 cm apart: farthest-point order starts at an end, then the
+        // other end, then the middle.
+        let points: Vec<[f64; 3]> = (0..21).map(|i| [f64::from(i) * 0.01, 0.0, 0.0]).collect();
+        let a = farthest_point_anchors(&points, 3);
+        assert_eq!(a.len(), 3);
+        assert!(matches!((a[0], a[1]), (0, 20) | (20, 0)), "{a:?}");
+        assert_eq!(a[2], 10);
+        let all = farthest_point_anchors(&points, 100);
+        let mut sorted = all.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        assert_eq!(sorted.len(), points.len());
+        assert!(farthest_point_anchors(&[], 4).is_empty());
+        // Identical points: one anchor, no repeats.
+        assert_eq!(farthest_point_anchors(&[[0.1; 3]; 5], 3).len(), 1);
+    }
 
     #[test]
     fn colour_runs_blue_to_red() {

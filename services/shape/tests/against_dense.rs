@@ -4,8 +4,11 @@ use faer::{Mat, linalg::solvers::Solve};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use teleop_shape::{
-    Bounds3, CapPolicy, GpConfig, GpSurface, GridSpec, Sampling, SpherePrior, VarianceMode, eval::FieldEvaluator,
-    mc::McWorkspace, reconstruct, scene::BoxObject,
+    Bounds3, CapPolicy, GpConfig, GpSurface, GridSpec, Sampling, SpherePrior, VarianceMode,
+    eval::FieldEvaluator,
+    mc::{self, McWorkspace},
+    narrowband, reconstruct,
+    scene::BoxObject,
 };
 
 fn config(r: f64, noise: f64) -> GpConfig {
@@ -190,6 +193,27 @@ fn narrow_band_mesh_equals_dense_mesh() {
         }
     }
     assert!(compared_triangles > 10_000);
+}
+
+#[test]
+fn splitting_fine_blocks_into_cells_keeps_the_mesh_and_evaluates_less() {
+    let object = BoxObject::paper_o1([0.0, 0.0], 0.0);
+    let prior = SpherePrior::new([0.0, 0.0, 0.0], 0.12).expect("prior");
+    let bounds = Bounds3::new([-0.15, -0.15, 0.0], [0.15, 0.15, 0.2]).expect("bounds");
+    let grid = GridSpec::new(bounds, 48).expect("grid");
+    let cfg = GpConfig { kernel_radius_m: bounds.diagonal_m(), ..GpConfig::default() };
+    let mut gp = GpSurface::new(cfg, prior).expect("gp");
+    gp.add_batch(&object.sample_touchable(200, 11));
+    let ev = FieldEvaluator::new(&gp);
+    let whole = narrowband::sample_narrow_band_with(&ev, &grid, false);
+    let split = narrowband::sample_narrow_band_with(&ev, &grid, true);
+    let mut ws = McWorkspace::default();
+    let (a, b) = (mc::extract(&grid, &whole, &mut ws), mc::extract(&grid, &split, &mut ws));
+    assert!(a.triangles.len() > 1000);
+    assert_eq!(a.vertices, b.vertices);
+    assert_eq!(a.triangles, b.triangles);
+    assert!(split.stats.cells_active < whole.stats.cells_active, "{:?} / {:?}", split.stats, whole.stats);
+    assert!(split.stats.points_evaluated < whole.stats.points_evaluated);
 }
 
 #[test]

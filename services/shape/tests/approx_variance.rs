@@ -5,15 +5,15 @@ use teleop_shape::{
     bench::BenchScene,
     mc::McWorkspace,
     reconstruct,
-    variance::{self, LOCAL_CONTACTS},
+    variance::{self, LOCAL_CONTACTS, LocalParams},
 };
 
 #[test]
-fn local_variance_is_an_upper_bound_within_two_percent_up_to_400_contacts() {
+fn local_variance_is_an_upper_bound_within_two_percent_up_to_1000_contacts() {
     let scene = BenchScene::paper_o1();
     let grid = GridSpec::new(scene.bounds, 48).expect("grid");
-    for (n, seed) in [(300, 7u64), (400, 5)] {
-        assert!(n > LOCAL_CONTACTS, "the case must exercise the approximation");
+    for (n, seed) in [(300, 7u64), (400, 5), (1000, 3)] {
+        assert!(n > LocalParams::default().subset_size(), "the case must exercise the approximation");
         let mut gp = GpSurface::new(scene.gp_config(), scene.prior).expect("gp");
         let report = gp.add_batch(&scene.contacts(n, seed));
         assert_eq!(report.added, n);
