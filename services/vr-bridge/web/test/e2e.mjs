@@ -110,8 +110,12 @@ try {
   let s = await page.evaluate(() => window.__vr);
   check('page connected to the bridge and decoded frames without error', s.connected && s.decodeErrors === 0, JSON.stringify(s.frames));
   check('robot built from the URDF description', s.robot.links > 5 && s.robot.shapes > 5, `${s.robot.links} links, ${s.robot.shapes} shapes`);
-  await waitFor(page, 'robot posed from joint states', () => window.__vr.robot.poses > 10 && window.__vr.robot.armStamp > 0 && window.__vr.robot.handStamp > 0);
-  check('robot posed from live arm and hand states', true);
+  // waitFor throws (and the run fails) if the robot is never posed; the check records it.
+  const posed = await waitFor(page, 'robot posed from joint states', () => {
+    const r = window.__vr.robot;
+    return r.poses > 10 && r.armStamp > 0 && r.handStamp > 0 && { poses: r.poses };
+  });
+  check('robot posed from live arm and hand states', posed.poses > 10, `${posed.poses} poses`);
 
   // The prior is shown until the first contact: wait for an exploring trial (the synthetic
   // trial loops, so a late start only costs one cycle).
