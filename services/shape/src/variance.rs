@@ -83,9 +83,42 @@ impl LocalParams {
 pub fn vertex_variance(gp: &GpSurface, vertices: &[[f64; 3]], mode: VarianceMode) -> Vec<f64> {
     match mode {
         VarianceMode::Exact => gp.variance_at(vertices),
-        VarianceMode::Local => local_variance(gp, vertices, &LocalParams::default()),
+        VarianceMode::Local => {
+            let params = LocalParams::default();
+            if local_is_cheaper(gp.len(), vertices, &params) {
+                local_variance(gp, vertices, &params)
+            } else {
+                gp.variance_at(vertices)
+            }
+        }
         VarianceMode::Skip => vec![1.0; vertices.len()],
     }
+}
+
+/// Whether [`local_variance`] is expected to cost less than the exact variance, by
+/// multiply-add counts: per cube a Cholesky factor of the subset (s³/3) and its kernel
+/// matrix, per vertex s²/2, against N²/2 per vertex exactly. At the bench's N = 300 the
+/// subset is most of the contacts and the per-cube factors make the local mode about twice as
+/// slow as the exact one; from N ≈ 500 it wins.
+fn local_is_cheaper(n: usize, vertices: &[[f64; 3]], params: &LocalParams) -> bool {
+    if n <= params.subset_size() || params.cell_m.is_nan() || params.cell_m <= 0.0 {
+        return false;
+    }
+    let cell = params.cell_m;
+    let mut keys: Vec<[i64; 3]> = vertices
+        .iter()
+        .map(|v| {
+            #[allow(clippy::cast_possible_truncation)]
+            v.map(|c| (c / cell).floor() as i64)
+        })
+        .collect();
+    keys.sort_unstable();
+    keys.dedup();
+    #[allow(clippy::cast_precision_loss)]
+    let (cubes, v, n, s) = (keys.len() as f64, vertices.len() as f64, n as f64, params.subset_size() as f64);
+    let local = cubes * (s * s * s / 3.0 + 4.0 * s * s + 2.0 * n) + v * (0.5 * s * s + 2.0 * s);
+    let exact = v * (0.5 * n * n + 2.0 * n);
+    local < exact
 }
 
 /// Largest |approx − exact| / exact over the vertices (exact values of 0 are skipped).
@@ -125,8 +158,9 @@ fn farthest_point_anchors(points: &[[f64; 3]], count: usize) -> Vec<usize> {
     chosen
 }
 
-/// [`VarianceMode::Local`] with explicit knobs (the bench sweeps them). Exact when the GP
-/// has no more than [`LocalParams::subset_size`] contacts.
+/// The local approximation with explicit knobs (the sweep varies them), whatever its cost
+/// against the exact variance ([`VarianceMode::Local`] picks the cheaper of the two). Exact
+/// when the GP has no more than [`LocalParams::subset_size`] contacts.
 #[must_use]
 pub fn local_variance(gp: &GpSurface, vertices: &[[f64; 3]], params: &LocalParams) -> Vec<f64> {
     if gp.len() <= params.subset_size() || params.cell_m.is_nan() || params.cell_m <= 0.0 {
