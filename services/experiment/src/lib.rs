@@ -11,6 +11,7 @@
 //! follower site only, by the scorer; the operator's side gets phases, timers and the target
 //! marker (what the paper's VR scene shows) and nothing about where the object really is.
 
+pub mod blind_operator;
 pub mod error;
 /// The mesh pose estimate lives with the blind operator that uses it; re-exported for callers of this crate.
 pub use teleop_autopilot::mesh_pose;
