@@ -320,7 +320,7 @@ fn box_surface_distance(gt: &teleop_sim::GroundTruth, p: &Vector3<f64>) -> f64 {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
-#[ignore = "contacts are now placed with the postures of the reading's time (was 90 mm off), but a loaded run still put them 5-15 mm from the box (bound 5 mm): cause not yet found; run with --ignored"]
+#[ignore = "alone, 10 of 11 runs put every contact within 2 mm of the box; under the load of the whole file in parallel, 1 run of 3 put some 13-17 mm off (one missed the box): cause not yet found; run with --ignored"]
 async fn finger_commands_close_the_hand_on_the_box_and_contacts_reach_the_gp() {
     let rig = Rig::new("127.0.0.101", |_, _| {}).await;
     let contacts =
@@ -689,9 +689,10 @@ async fn with_passivity_the_glove_renders_the_grasp_without_chatter() {
     }
     eprintln!("largest glove force wanted: {touched:.3} N");
     assert!(touched > 0.1, "no glove finger's fingertip touched the box (largest force {touched:.3} N)");
-    let median = |v: &mut Vec<f64>| {
+    let quantile = |v: &[f64], q: f64| {
+        let mut v = v.to_vec();
         v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied().unwrap_or(0.0)
+        v.get(((v.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0.0)
     };
     let sd = |v: &[f64]| {
         let m = v.iter().sum::<f64>() / v.len().max(1) as f64;
@@ -701,18 +702,19 @@ async fn with_passivity_the_glove_renders_the_grasp_without_chatter() {
         let (r, t) = (&rendered[g], &tactile[g]);
         assert!(r.len() > 200, "glove finger {g}: only {} samples in 7 s", r.len());
         // Sample by sample the rendered force lags the message it follows by a few ms (its
-        // low-pass): medians keep a contact's onset or release from counting as a misfit.
-        let mut misfit: Vec<f64> = r.iter().zip(t).map(|(r, t)| (r - t).abs()).collect();
-        let (misfit, level) = (median(&mut misfit), median(&mut t.clone()));
+        // low-pass and rate limit, which also round off a one-reading spike): quantiles keep
+        // a contact's onset, release or spike from counting as a misfit.
+        let misfit: Vec<f64> = r.iter().zip(t).map(|(r, t)| (r - t).abs()).collect();
+        let (misfit, level) = (quantile(&misfit, 0.5), quantile(t, 0.5));
         let (sd_r, sd_t) = (sd(r), sd(t));
-        let (peak_r, peak_t) = (r.iter().copied().fold(0.0, f64::max), t.iter().copied().fold(0.0, f64::max));
+        let (high_r, high_t) = (quantile(r, 0.9), quantile(t, 0.9));
         eprintln!(
-            "glove finger {g}: wanted {level:.3} N (sd {sd_t:.3}, peak {peak_t:.3}), rendered off by {misfit:.4} N (sd {sd_r:.3}, peak {peak_r:.3}), {} samples",
+            "glove finger {g}: wanted {level:.3} N (sd {sd_t:.3}, p90 {high_t:.3}), rendered off by {misfit:.4} N (sd {sd_r:.3}, p90 {high_r:.3}), {} samples",
             r.len()
         );
         assert!(
-            peak_r >= 0.8 * peak_t,
-            "glove finger {g}: the touch's {peak_t:.3} N was rendered as at most {peak_r:.3} N"
+            high_r >= 0.8 * high_t,
+            "glove finger {g}: the touch's {high_t:.3} N (p90) was rendered as {high_r:.3} N"
         );
         assert!(
             misfit <= 0.1 * level + 0.005,
