@@ -206,6 +206,22 @@ impl Rig {
         }
     }
 
+    /// Closes the hand on the box, then waits for fresh finger forces with a fingertip
+    /// pressing harder than `min_n`.
+    async fn grasp_until_touching(&self, forces: &Subscriber<v1::FingerForces>, min_n: f64) {
+        self.grasp().await;
+        let t0 = Instant::now();
+        loop {
+            assert!(t0.elapsed() < WAIT, "the fingers never touched");
+            if let Ok(f) = forces.recv_timeout(Duration::from_secs(1)).await
+                && !f.stale
+                && f.normal_force_n.iter().any(|n| *n > min_n)
+            {
+                return;
+            }
+        }
+    }
+
     async fn stop(mut self) {
         self.shutdown.trigger();
         self.stop_helpers.store(true, Relaxed);
@@ -445,18 +461,8 @@ async fn can_or_tactile_stream_stops_driver_reports_and_finger_forces_go_to_zero
     let forces =
         rig.leader.subscriber(&keys::FINGER_FORCES, SubscribeOptions::default().queue(10_000)).await.expect("forces");
     rig.wait_mode(&states, v1::HandMode::Running).await;
-    rig.grasp().await;
     // Touching first, so that "zero" is a change.
-    let t0 = Instant::now();
-    loop {
-        assert!(t0.elapsed() < WAIT, "the fingers never touched");
-        if let Ok(f) = forces.recv_timeout(Duration::from_secs(1)).await
-            && !f.stale
-            && f.normal_force_n.iter().any(|n| *n > 0.0)
-        {
-            break;
-        }
-    }
+    rig.grasp_until_touching(&forces, 0.0).await;
 
     // The CAN position stream stops: the driver reports it, the hand gets no torque.
     rig.allegro.set_streaming(false);
@@ -497,17 +503,7 @@ async fn finger_forces_carry_the_energy_the_contacts_gave_back() {
     let forces =
         rig.leader.subscriber(&keys::FINGER_FORCES, SubscribeOptions::default().queue(10_000)).await.expect("forces");
     rig.wait_mode(&states, v1::HandMode::Running).await;
-    rig.grasp().await;
-    let t0 = Instant::now();
-    loop {
-        assert!(t0.elapsed() < WAIT, "the fingers never touched");
-        if let Ok(f) = forces.recv_timeout(Duration::from_secs(1)).await
-            && !f.stale
-            && f.normal_force_n.iter().any(|n| *n > 0.2)
-        {
-            break;
-        }
-    }
+    rig.grasp_until_touching(&forces, 0.2).await;
     // Open slowly: the contacts relax, pushing the fingertips back under their force.
     for k in (0..=30).rev() {
         rig.set_glove(f64::from(k) / 30.0);
