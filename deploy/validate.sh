@@ -6,8 +6,8 @@
 #
 #   deploy/validate.sh
 #
-# Checks, per site and profile: the file resolves (`config`), the router is the pinned zenohd
-# image with this site's router.json5, every service runs in client mode on the router's
+# Checks, per site and profile: the file resolves (`config`), the router is the services' image
+# running `teleop router` with this site's router.json5, every service runs in client mode on the router's
 # network namespace with a health check and a restart policy, and the follower's `twin`
 # profile runs the twin and arm control on it. Prints one line per check and a summary.
 set -uo pipefail
@@ -51,12 +51,21 @@ each_service_has() {
   done
 }
 
+# The router block runs the services' image with `teleop router`, not the upstream zenohd
+# (whose 1.10.2 TLS link loses messages across sites).
+router_is_teleop() {
+  local block
+  block="$(printf '%s\n' "$OUT" | awk '$0 == "  router:" { p = 1; next } /^  [a-z]/ { p = 0 } p')"
+  grep -q "image: ${TELEOP_IMAGE:-teleop:dev}" <<<"$block" && grep -qx -- " *- router" <<<"$block" \
+    && ! grep -q "zenohd" <<<"$block"
+}
+
 validate_site() {
   local site="$1"
   shift
   local label="$site${*:+ ($*)}"
   check "$label: compose file resolves" resolve "$site" "$@"
-  check "$label: router is the pinned zenohd image" grep -q "image: eclipse/zenohd:1\.10\.2" <<<"$OUT"
+  check "$label: router is 'teleop router' from the services' image (the patched TLS link)" router_is_teleop
   check "$label: router reads its site's router.json5" grep -q "deploy/$site/zenoh/router.json5:/etc/zenoh/router.json5" <<<"$OUT"
   check "$label: services share the router's network (client on 127.0.0.1:7447)" each_service_has "network_mode: service:router"
   check "$label: every service has a liveliness health check" each_service_has "- alive"

@@ -40,10 +40,20 @@ x-health: &health
 
 services:
   router:
-    # The upstream zenoh router, pinned to the zenoh version the services are built with.
-    image: eclipse/zenohd:1.10.2
+    # The site's zenoh router is the services' own binary (`teleop router`): it carries the
+    # fix of zenoh 1.10.2's TLS link (third_party/zenoh-link-tls) that the upstream zenohd
+    # 1.10.2 image lacks (it loses queued messages across the inter-site link).
+    image: ${TELEOP_IMAGE:-teleop:dev}
+    build:
+      context: ../..
+      dockerfile: deploy/Dockerfile
+    init: true
+    # Root, as the upstream zenohd image ran: the router reads the site's private key, which
+    # certs/make-dev-ca.sh writes with mode 600 for the host's user. To run it unprivileged,
+    # `chown 10001 zenoh/certs/router.key` (the image's teleop user) and drop this line.
+    user: "0:0"
     # The leader router's address; the name `leader-router` is in its certificate.
-    command: ["-c", "/etc/zenoh/router.json5", "-e", "tls/leader-router:7448"]
+    command: ["router", "--config", "/etc/zenoh/router.json5", "--connect", "tls/leader-router:7448"]
     extra_hosts:
       - "leader-router:${LEADER_ADDR:?set LEADER_ADDR to the leader host's address}"
     working_dir: /etc/zenoh
