@@ -415,6 +415,7 @@ impl Service for HandService {
                         ("connects", c.connects),
                         ("malformed_frames", c.malformed_frames + r.transport.malformed_in),
                         ("clamped_targets", c.clamped_targets),
+                        ("unsynced_stamps", c.unsynced_stamps),
                     ];
                     if let Err(e) = health.report(state, issues, &values).await {
                         warn!("hand: health not reported: {e}");

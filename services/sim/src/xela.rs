@@ -239,13 +239,16 @@ struct Snapshot {
     cal: Vec<Vec<[f64; 3]>>,
     /// Taken from the model (not the zeros before the sampler's first copy).
     filled: bool,
+    /// When the sampler took it (wall clock, s since the epoch): the frames' `time`, so that
+    /// a sample repeated while the physics is behind keeps the time it was measured.
+    time_s: f64,
 }
 
 impl Snapshot {
     fn new(layout: &Layout) -> Self {
         let n = layout.sensors.len();
         let taxels = layout.sensors.first().map_or(0, |s| s.taxels);
-        Self { raw: vec![vec![[0; 3]; taxels]; n], cal: vec![vec![[0.0; 3]; taxels]; n], filled: false }
+        Self { raw: vec![vec![[0; 3]; taxels]; n], cal: vec![vec![[0.0; 3]; taxels]; n], filled: false, time_s: 0.0 }
     }
 }
 
@@ -286,6 +289,7 @@ fn sample_loop(s: &Shared, twin: &SharedTwin, cfg: &XelaEmulatorConfig, layout: 
         });
         snap.filled = true;
         if changed {
+            snap.time_s = wall_s();
             latest.lock().unwrap_or_else(PoisonError::into_inner).clone_from(&snap);
         }
         let _ = twin.wait_step(step, SAMPLER_IDLE);
@@ -329,7 +333,7 @@ fn emit_loop(
             // The sampler has not copied the model yet: no frame of zeros.
             continue;
         }
-        let t = wall_s();
+        let t = snap.time_s;
         number += 1;
         #[allow(clippy::cast_possible_truncation)]
         let sensors: Vec<SensorOut<'_>> = (0..n)

@@ -77,7 +77,14 @@ pub struct DriverCounters {
     pub clamped_targets: u64,
     /// Non-finite targets (replaced by the measured position: no torque from them).
     pub invalid_targets: u64,
+    /// Cycles whose transport stamp was more than [`MAX_STAMP_SKEW_NS`] from this host's
+    /// clock (a server on another clock): stamped on processing instead.
+    pub unsynced_stamps: u64,
 }
+
+/// A transport stamp farther than this from this host's clock is not on its clock (a backlog
+/// behind a held-up driver thread is far shorter).
+pub const MAX_STAMP_SKEW_NS: i64 = 2_000_000_000;
 
 /// The latest state of the hand as the driver sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,7 +97,13 @@ pub struct HandReading {
     /// Torques sent (what the PWM values stand for), N·m.
     pub torque_nm: [f64; HAND_DOF],
     pub pwm: [i16; HAND_DOF],
-    /// Wall time of the last complete position cycle, ns since the UNIX epoch (0: none yet).
+    /// When the positions of the last complete cycle were measured, ns since the UNIX epoch
+    /// (0: none yet): the transport's receive stamp of the set's last frame when it carries
+    /// one (socketcand), else the time the driver processed it. A driver thread held up by a
+    /// loaded host works through a backlog of frames; stamping them on processing would
+    /// date each posture late by the backlog, and whatever is placed with the postures
+    /// (contacts, by forward kinematics at a tactile reading's time) would land where the
+    /// finger was earlier.
     pub stamp_ns: i64,
     pub hand_info: Option<HandInfo>,
     pub counters: DriverCounters,
@@ -114,7 +127,7 @@ impl Default for HandReading {
     }
 }
 
-fn now_ns() -> i64 {
+pub(crate) fn now_ns() -> i64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
 }
 
@@ -230,6 +243,8 @@ struct Worker {
     shared: Arc<Shared>,
     reading: HandReading,
     raw_q: [f64; HAND_DOF],
+    /// The transport's stamp of the newest position frame of the set being collected.
+    raw_stamp_ns: Option<i64>,
     reported: u8,
     have_previous: bool,
     filter_alpha: f64,
@@ -250,6 +265,7 @@ impl Worker {
             shared,
             reading: HandReading::default(),
             raw_q: [0.0; HAND_DOF],
+            raw_stamp_ns: None,
             reported: 0,
             have_previous: false,
         }
@@ -380,6 +396,7 @@ impl Worker {
                             for (q, r) in self.raw_q[4 * f..4 * f + JOINTS_PER_FINGER].iter_mut().zip(raw) {
                                 *q = counts_to_rad(r);
                             }
+                            self.raw_stamp_ns = bus.last_stamp_ns();
                             self.reported |= 1 << f;
                             if self.reported == 0x0F {
                                 self.reported = 0;
@@ -484,7 +501,21 @@ impl Worker {
             self.send(bus, Message::SetTorque { finger: finger as u8, pwm })?;
         }
         self.reading.counters.cycles += 1;
-        self.reading.stamp_ns = now_ns();
+        let now = now_ns();
+        self.reading.stamp_ns = match self.raw_stamp_ns.take() {
+            Some(t) if (now - t).abs() <= MAX_STAMP_SKEW_NS => t,
+            Some(t) => {
+                if self.reading.counters.unsynced_stamps == 0 {
+                    warn!(
+                        skew_ms = (now - t) / 1_000_000,
+                        "allegro: the CAN server's time stamps are not on this host's clock: positions are stamped when processed"
+                    );
+                }
+                self.reading.counters.unsynced_stamps += 1;
+                now
+            }
+            None => now,
+        };
         self.reading.transport = bus.stats();
         if self.reading.status != DriverStatus::Running {
             self.set_status(DriverStatus::Running);

@@ -214,3 +214,66 @@ fn a_disabled_command_sends_zero_torque_and_bad_targets_never_move_a_joint() {
         assert!(f64::from(r.pwm[j].abs()) <= 0.04 * 1200.0 * 2.0, "joint {j} pushed by a NaN target: {}", r.pwm[j]);
     }
 }
+
+/// A bus whose frames carry a receive stamp `behind_ns` before they are read (a server that
+/// stamps frames, read by a driver thread held up by that much).
+struct StampedBus {
+    inner: memory::MemoryBus,
+    behind_ns: i64,
+}
+
+impl CanBus for StampedBus {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), crate::error::CanError> {
+        self.inner.send(frame)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, crate::error::CanError> {
+        self.inner.recv(timeout)
+    }
+    fn last_stamp_ns(&self) -> Option<i64> {
+        Some(crate::driver::now_ns() - self.behind_ns)
+    }
+    fn stats(&self) -> crate::transport::TransportStats {
+        self.inner.stats()
+    }
+    fn describe(&self) -> String {
+        "stamped memory bus".into()
+    }
+}
+
+fn driver_on_stamped(bus: memory::MemoryBus, behind_ns: i64) -> AllegroDriver {
+    let slot = Arc::new(Mutex::new(Some(StampedBus { inner: bus, behind_ns })));
+    AllegroDriver::start_with(
+        DriverConfig::default(),
+        Box::new(move || match slot.lock().expect("slot").take() {
+            Some(b) => Ok(Box::new(b) as Box<dyn CanBus>),
+            None => Err(crate::error::CanError::Closed),
+        }),
+    )
+    .expect("driver starts")
+}
+
+#[test]
+fn positions_carry_the_transport_stamp_unless_it_is_on_another_clock() {
+    // 300 ms behind: a backlog; the reading is dated when the frames were received.
+    let (drv_bus, hand_bus) = memory::pair();
+    let _model = Model::start(hand_bus, None);
+    let driver = driver_on_stamped(drv_bus, 300_000_000);
+    let h = driver.handle();
+    wait_for("running", || h.reading().status == DriverStatus::Running);
+    let r = h.reading();
+    let behind = crate::driver::now_ns() - r.stamp_ns;
+    assert!((300_000_000..2_000_000_000).contains(&behind), "stamped {behind} ns before now");
+    assert_eq!(r.counters.unsynced_stamps, 0);
+    drop(driver);
+
+    // An hour off: not this host's clock; stamped on processing, and counted.
+    let (drv_bus, hand_bus) = memory::pair();
+    let _model = Model::start(hand_bus, None);
+    let driver = driver_on_stamped(drv_bus, 3_600_000_000_000);
+    let h = driver.handle();
+    wait_for("running", || h.reading().status == DriverStatus::Running);
+    let r = h.reading();
+    let behind = crate::driver::now_ns() - r.stamp_ns;
+    assert!((0..2_000_000_000).contains(&behind), "stamped {behind} ns before now");
+    assert!(r.counters.unsynced_stamps > 0);
+}

@@ -65,8 +65,9 @@ struct Shared {
     threads: Mutex<Vec<JoinHandle<()>>>,
     /// The hand's clock: seconds since the emulation started.
     epoch: Instant,
-    /// The twin's newest hand joint angles, as the physics thread sampled them.
-    latest_q: Mutex<[f64; HAND_DOF]>,
+    /// The twin's newest hand joint angles, as the physics thread sampled them, and when
+    /// (wall clock, s since the epoch): the time stamp of the position frames that carry them.
+    latest_q: Mutex<([f64; HAND_DOF], f64)>,
     /// The hand's motor torques changed: the physics thread applies them to the twin.
     torques_dirty: AtomicBool,
 }
@@ -112,10 +113,16 @@ impl Shared {
     }
 
     fn broadcast_frames(&self, frames: &[CanFrame], except: Option<u64>) {
+        self.broadcast_frames_at(frames, except, wall_s());
+    }
+
+    /// Sends `frames` stamped `t` (s since the epoch): a position frame carries the time its
+    /// angles were measured, not the time it is sent. When the physics falls behind, the
+    /// stream repeats the newest angles at its rate, each time with their own, older stamp.
+    fn broadcast_frames_at(&self, frames: &[CanFrame], except: Option<u64>, t: f64) {
         if frames.is_empty() {
             return;
         }
-        let t = wall_s();
         let mut text = String::with_capacity(48 * frames.len());
         for f in frames {
             format_frame(&mut text, f, t);
@@ -128,8 +135,8 @@ impl Shared {
         self.torques_dirty.store(true, Relaxed);
     }
 
-    /// The newest sampled joint angles (never waits for the twin).
-    fn hand_q(&self) -> [f64; HAND_DOF] {
+    /// The newest sampled joint angles and when they were sampled (never waits for the twin).
+    fn hand_q(&self) -> ([f64; HAND_DOF], f64) {
         *relock(self.latest_q.lock())
     }
 
@@ -179,7 +186,7 @@ impl AllegroEmulator {
             counters: EmulatorCounters::default(),
             threads: Mutex::new(Vec::new()),
             epoch: Instant::now(),
-            latest_q: Mutex::new(q0),
+            latest_q: Mutex::new((q0, wall_s())),
             torques_dirty: AtomicBool::new(false),
         });
         let spawned = shared
@@ -375,14 +382,14 @@ fn on_client_frame(s: &Shared, frame: &CanFrame, from: u64) {
     if reaction.torques_changed {
         s.torques_changed();
     }
-    let mut out = reaction.replies;
+    s.broadcast_frames(&reaction.replies, None);
     if let Some(finger) = reaction.position_request {
-        let q = s.hand_q();
-        if let Some(f) = relock(s.hand.lock()).position_frame(finger, &q) {
-            out.push(f);
+        let (q, sampled_s) = s.hand_q();
+        let frame = relock(s.hand.lock()).position_frame(finger, &q);
+        if let Some(f) = frame {
+            s.broadcast_frames_at(std::slice::from_ref(&f), None, sampled_s);
         }
     }
-    s.broadcast_frames(&out, None);
 }
 
 /// Longest sleep of the hand thread: how soon it notices a stop or a new period.
@@ -395,6 +402,7 @@ const PHYSICS_IDLE: Duration = Duration::from_millis(2);
 /// The one thread that locks the twin: after every physics step it samples the hand's joint
 /// angles for the stream and applies the motors' newest torques.
 fn physics_loop(s: &Shared) {
+    let mut last_step = None;
     while !s.stopping() {
         let torques = s.torques_dirty.swap(false, Relaxed).then(|| *relock(s.hand.lock()).torques_nm());
         let (q, step, applied) = s.twin.with(|t| {
@@ -404,7 +412,12 @@ fn physics_loop(s: &Shared) {
         if let Some(Err(e)) = applied {
             debug!("allegro emulation: torques not applied: {e}");
         }
-        *relock(s.latest_q.lock()) = q;
+        // Stamped once per physics step: a pass that only applied torques re-reads the same
+        // step, whose angles are no newer.
+        if last_step != Some(step) {
+            last_step = Some(step);
+            *relock(s.latest_q.lock()) = (q, wall_s());
+        }
         if !s.torques_dirty.load(Relaxed) {
             let _ = s.twin.wait_step(step, PHYSICS_IDLE);
         }
@@ -427,12 +440,12 @@ fn hand_loop(s: &Shared) {
         }
         if due {
             // The newest state of the physics, however far behind real time it is.
-            let q = s.hand_q();
+            let (q, sampled_s) = s.hand_q();
             frames.clear();
             let hand = relock(s.hand.lock());
             frames.extend((0..FINGERS).filter_map(|f| hand.position_frame(f, &q)));
             drop(hand);
-            s.broadcast_frames(&frames, None);
+            s.broadcast_frames_at(&frames, None, sampled_s);
             // Another cycle may be due at once (catching up after a late wake-up).
             continue;
         }

@@ -29,6 +29,12 @@ pub trait CanBus: Send {
     fn send(&mut self, frame: &CanFrame) -> Result<(), CanError>;
     /// The next frame, or `None` when `timeout` passed without one.
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, CanError>;
+    /// When the frame `recv` returned last was received at its source (ns since the Unix
+    /// epoch), if the transport carries that time (socketcand's `SECONDS.MICROS`); `None`
+    /// otherwise, and the reader stamps frames when it processes them.
+    fn last_stamp_ns(&self) -> Option<i64> {
+        None
+    }
     fn stats(&self) -> TransportStats;
     /// For logs: what this bus is connected to.
     fn describe(&self) -> String;

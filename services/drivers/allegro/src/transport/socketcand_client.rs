@@ -20,7 +20,9 @@ use crate::{
 pub struct SocketcandClient {
     stream: TcpStream,
     splitter: Splitter,
-    pending: VecDeque<CanFrame>,
+    /// Received frames with socketcand's time stamp of each (s since the epoch).
+    pending: VecDeque<(CanFrame, f64)>,
+    last_time_s: Option<f64>,
     out: String,
     address: String,
     channel: String,
@@ -53,6 +55,7 @@ impl SocketcandClient {
             stream,
             splitter: Splitter::new(),
             pending: VecDeque::new(),
+            last_time_s: None,
             out: String::with_capacity(64),
             address: address.to_owned(),
             channel: channel.to_owned(),
@@ -94,9 +97,9 @@ impl SocketcandClient {
         let before = self.splitter.discarded_bytes;
         while let Some(el) = self.splitter.next_element() {
             match parse_server(&el) {
-                Ok(ServerElement::Frame { frame, .. }) => {
+                Ok(ServerElement::Frame { frame, time_s }) => {
                     self.stats.frames_in += 1;
-                    self.pending.push_back(frame);
+                    self.pending.push_back((frame, time_s));
                 }
                 Ok(ServerElement::Error(text)) => {
                     self.stats.malformed_in += 1;
@@ -149,7 +152,8 @@ impl CanBus for SocketcandClient {
         let deadline = Instant::now() + timeout;
         let mut others = Vec::new();
         loop {
-            if let Some(f) = self.pending.pop_front() {
+            if let Some((f, time_s)) = self.pending.pop_front() {
+                self.last_time_s = Some(time_s);
                 return Ok(Some(f));
             }
             let left = deadline.saturating_duration_since(Instant::now());
@@ -159,6 +163,12 @@ impl CanBus for SocketcandClient {
             others.clear();
             self.drain_elements(&mut others);
         }
+    }
+
+    fn last_stamp_ns(&self) -> Option<i64> {
+        // 0 (or garbage) is a server that does not stamp its frames.
+        #[allow(clippy::cast_possible_truncation)]
+        self.last_time_s.filter(|t| t.is_finite() && *t > 0.0).map(|t| (t * 1e9).round() as i64)
     }
 
     fn stats(&self) -> TransportStats {
