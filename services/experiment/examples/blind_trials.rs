@@ -16,7 +16,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let schedule = Schedule::parse(&schedule, seed)?;
     let mut twin = Twin::new(TwinConfig::default())?;
     let mut op = BlindOperator::new(AutopilotConfig::default())?;
-    let protocol = ProtocolConfig::default();
+    let protocol = ProtocolConfig { explore_limit_s: 30.0, ..ProtocolConfig::default() };
     for trial in &schedule.trials {
         let wall = std::time::Instant::now();
         let mut last_phase = -1;
@@ -28,7 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             true
         })?;
         println!(
-            "{} success {} d {:.2} cm α {:.2}° t {:.1} s | estimate {} {:.2} cm {:.2}° | contacts {} | {} | stage {:?} counters {:?} | wall {:.0} s",
+            "{} success {} d {:.2} cm α {:.2}° t {:.1} s | estimate {} {:.2} cm {:.2}° | contacts {} | {} | ik {:?} .. {:?} | stage {:?} counters {:?} | wall {:.0} s",
             trial.trial_id(),
             r.success,
             r.position_error_cm,
@@ -39,6 +39,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             r.estimate_orientation_error_deg,
             r.contacts_at_refine_end,
             r.detail,
+            op.first_ik_error,
+            op.last_ik_error,
             op.pilot().stage(),
             op.counters,
             wall.elapsed().as_secs_f64()

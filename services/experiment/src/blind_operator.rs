@@ -48,6 +48,7 @@ pub struct HarnessCounters {
     pub contacts: u64,
     pub meshes: u64,
     pub ik_failures: u64,
+    pub joint_moves: u64,
 }
 
 /// The blind operator on a twin.
@@ -70,13 +71,26 @@ pub struct BlindOperator {
     last_mesh_s: f64,
     /// Simulated seconds between two meshes at most (the GP service's rate bound).
     pub mesh_interval_s: f64,
+    /// The arm controller's servo rate (Hz).
+    arm_cycle_hz: f64,
     mesh: Option<v1::ShapeMesh>,
     forces: v1::FingerForces,
     last_sample: u64,
     hand_target: [f64; HAND_DOF],
     last_estimate_offered: bool,
     pub counters: HarnessCounters,
+    /// The arm's first refusal in this trial (for tracing a trial's failure).
+    pub first_ik_error: Option<String>,
+    /// And its last one.
+    pub last_ik_error: Option<String>,
+    /// A joint-space move in progress to a configuration the streaming IK could not reach
+    /// by small steps (the arm's "move to" of a teach pendant), rad.
+    joint_goal: Option<[f64; ARM_DOF]>,
 }
+
+/// Joint speed of a joint-space move (rad/s) and the distance at which it is done (rad).
+const JOINT_MOVE_RAD_S: f64 = 0.6;
+const JOINT_MOVE_DONE_RAD: f64 = 0.002;
 
 impl std::fmt::Debug for BlindOperator {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -138,12 +152,16 @@ impl BlindOperator {
             gp_dirty: false,
             last_mesh_s: f64::NEG_INFINITY,
             mesh_interval_s: 0.25,
+            arm_cycle_hz: 125.0,
             mesh: None,
             forces: v1::FingerForces { stale: true, ..Default::default() },
             last_sample: u64::MAX,
             hand_target: [0.0; HAND_DOF],
             last_estimate_offered: false,
             counters: HarnessCounters::default(),
+            first_ik_error: None,
+            last_ik_error: None,
+            joint_goal: None,
         })
     }
 
@@ -248,29 +266,61 @@ impl BlindOperator {
     /// The arm's new servo target for the operator's hand pose (base frame), as arm control
     /// solves it: warm, then from scratch when the warm solve cannot reach it.
     fn solve(&mut self, target: &Isometry3<f64>, q_now: &[f64; ARM_DOF]) -> Option<[f64; ARM_DOF]> {
+        if let Some(goal) = self.joint_goal {
+            return Some(self.joint_move(&goal, q_now));
+        }
         if !self.ik_ready {
             self.ik_ready = self.ik.reset(q_now).is_ok();
         }
-        match self.ik.solve(target) {
-            Ok(s) => Some(s.q),
+        let refused = match self.ik.solve(target) {
+            Ok(s) => return Some(s.q),
             Err(IkError::Unreachable { .. }) => {
                 let reference = self.ik.current().unwrap_or(*q_now);
                 match self.ik.solve_cold(target, &reference) {
                     Ok(s) if s.q.iter().zip(&reference).all(|(a, b)| (a - b).abs() <= 0.1) => {
                         let _ = self.ik.reset(&s.q);
-                        Some(s.q)
+                        return Some(s.q);
                     }
-                    _ => {
-                        self.counters.ik_failures += 1;
-                        None
-                    }
+                    Ok(_) => "the cold solution is more than a step away".to_owned(),
+                    Err(e) => e.to_string(),
                 }
             }
-            Err(_) => {
-                self.counters.ik_failures += 1;
+            Err(e) => e.to_string(),
+        };
+        self.counters.ik_failures += 1;
+        if self.first_ik_error.is_none() {
+            self.first_ik_error = Some(refused.clone());
+        }
+        // Small steps cannot get there (e.g. the start pose sits inside the self-collision
+        // barrier's reach): a collision-checked solution from scratch, reached in joint space.
+        match self.ik.solve_cold(target, q_now) {
+            Ok(s) => {
+                self.counters.joint_moves += 1;
+                self.joint_goal = Some(s.q);
+                Some(self.joint_move(&s.q, q_now))
+            }
+            Err(e) => {
+                self.last_ik_error = Some(format!("{refused}; from scratch: {e}"));
                 None
             }
         }
+    }
+
+    /// The next servo target of a joint-space move at bounded speed; the streaming IK takes
+    /// over from where the move ends.
+    fn joint_move(&mut self, goal: &[f64; ARM_DOF], q_now: &[f64; ARM_DOF]) -> [f64; ARM_DOF] {
+        let step = JOINT_MOVE_RAD_S / self.arm_cycle_hz;
+        let mut q = *q_now;
+        for (v, g) in q.iter_mut().zip(goal) {
+            *v += (g - *v).clamp(-step, step);
+        }
+        let left = goal.iter().zip(q_now).map(|(g, v)| (g - v).abs()).fold(0.0, f64::max);
+        if left <= JOINT_MOVE_DONE_RAD {
+            self.joint_goal = None;
+            self.ik_ready = self.ik.reset(goal).is_ok();
+            return *goal;
+        }
+        q
     }
 }
 
@@ -295,6 +345,9 @@ impl TwinOperator for BlindOperator {
         self.ik_ready = false;
         self.last_estimate_offered = false;
         self.counters = HarnessCounters::default();
+        self.first_ik_error = None;
+        self.last_ik_error = None;
+        self.joint_goal = None;
         Ok(())
     }
 
@@ -309,6 +362,7 @@ impl TwinOperator for BlindOperator {
         let per_cycle = (cfg.physics_hz / cfg.arm.cycle_hz).round().max(1.0) as u64;
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let hand_every = (0.003 * cfg.physics_hz).round().max(1.0) as u64;
+        self.arm_cycle_hz = cfg.arm.cycle_hz;
         let mut offered = None;
         if step.is_multiple_of(per_cycle) {
             let time_s = twin.time_s();

@@ -13,7 +13,7 @@ use teleop_msgs::v1;
 use teleop_sim::{Twin, TwinConfig};
 
 #[test]
-#[ignore = "not yet seen passing: three full trials of twin physics, minutes of wall time; run with --ignored"]
+#[ignore = "fails: the harness's contact detector places no contact from the twin's taxels (O1 and O3 runs: thousands of tactile frames, 0 contacts, so no mesh), and O1's search stalls on arm IK refusals; minutes of physics per trial"]
 fn the_quick_schedule_runs_with_the_blind_operator() {
     let mut twin = Twin::new(TwinConfig::default()).expect("twin");
     let mut op = BlindOperator::new(AutopilotConfig::default()).expect("autopilot");
