@@ -2,11 +2,20 @@
 //! out, once per controller cycle (125 Hz on a CB3, 500 Hz on an e-series), limited in
 //! position, velocity and acceleration like the real controller, with its protective stop.
 //!
+//! Two ways of following the targets: a direct target ([`ArmController::set_target`]) is
+//! followed exactly when its motion respects the limits (the controller's own trajectories:
+//! speedj ramps, stops, scripted motions); a servoj target ([`ArmController::set_servo_target`])
+//! goes through the controller's servo filter ([`ServoFilter`], lookahead time and gain), as a
+//! streamed target does on a UR. The filter runs here, once per cycle of simulated time, so a
+//! target that reaches the controller a cycle late is smoothed as on the real controller
+//! rather than replayed as a velocity step.
+//!
 //! Between two controller cycles the physics interpolates the setpoint linearly, as the
 //! controller's own joint servos do. This module never touches the physics: it is a pure
 //! function of the targets and of its own state, so it is tested on its own.
 
 use serde::{Deserialize, Serialize};
+use teleop_rtde::control::args;
 
 /// Number of arm joints.
 pub const ARM_DOF: usize = 6;
@@ -55,6 +64,42 @@ pub enum StopReason {
     Requested,
 }
 
+/// How servoj follows its target on a UR controller. The script manual describes `gain` as
+/// the P-term that adjusts the current position towards the target, and `lookahead_time` as
+/// projecting the current position forward in time with the current velocity: the servo
+/// drives the projected position `q + lookahead_time · q̇` onto the target,
+/// q̈ = gain · (q_target − (q + lookahead_time · q̇)), within the joints' acceleration and
+/// speed limits.
+///
+/// On a target moving at constant speed this trails it by exactly `lookahead_time` (q̈ = 0 ⇒
+/// q_target − q = lookahead_time · q̇; plus half a cycle here, each target being held over
+/// the cycle it arrived for), which is what real controllers show: servoj(…, 0.03,
+/// 1200) streamed at 500 Hz lags its targets by about 30 ms plus a few communication cycles.
+/// A longer lookahead damps more (damping ratio gain · lookahead / (2 √gain): 0.87 at the
+/// defaults 0.1 s / 300, 0.52 at 0.03 s / 1200, where the manual warns of vibrations), a
+/// higher gain settles faster.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ServoFilter {
+    pub lookahead_s: f64,
+    pub gain: f64,
+}
+
+impl ServoFilter {
+    /// Integration step (s): below the controller cycle, so that the response does not depend
+    /// on whether the controller runs at 125 or 500 Hz (√2000 · h ≈ 0.01: stable and accurate
+    /// with semi-implicit Euler over the whole documented range).
+    const STEP_S: f64 = 2.5e-4;
+}
+
+/// Which kind of target the controller follows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Follow {
+    /// Exactly, within the limits.
+    Direct,
+    /// Through the servo filter, whose velocity at the end of the last cycle is kept.
+    Servo { filter: ServoFilter, qd_rad_s: [f64; ARM_DOF] },
+}
+
 /// The controller's state: the setpoint the joints follow and what it is asked to do.
 #[derive(Debug, Clone)]
 pub struct ArmController {
@@ -66,6 +111,7 @@ pub struct ArmController {
     /// Setpoint at the start of the current cycle, for the in-cycle interpolation.
     cycle_start: [f64; ARM_DOF],
     stop: Option<StopReason>,
+    follow: Follow,
     /// How many targets were clamped into the joint limits, and refused as non-finite.
     pub clamped_targets: u64,
     pub rejected_targets: u64,
@@ -83,6 +129,7 @@ impl ArmController {
             previous_target: home,
             cycle_start: home,
             stop: None,
+            follow: Follow::Direct,
             clamped_targets: 0,
             rejected_targets: 0,
         };
@@ -104,6 +151,7 @@ impl ArmController {
         self.previous_target = q;
         self.velocity = [0.0; ARM_DOF];
         self.stop = None;
+        self.follow = Follow::Direct;
     }
 
     fn clamp_to_limits(&self, mut q: [f64; ARM_DOF]) -> [f64; ARM_DOF] {
@@ -113,9 +161,43 @@ impl ArmController {
         q
     }
 
-    /// The latest servo target (servoJ semantics: the newest one wins). Returns `false`, and
+    /// The latest target, followed directly (the newest one wins). Returns `false`, and
     /// counts it, when a value is not finite; out-of-range values are clamped and counted.
     pub fn set_target(&mut self, q: [f64; ARM_DOF]) -> bool {
+        if !self.accept(q) {
+            return false;
+        }
+        if matches!(self.follow, Follow::Servo { .. }) {
+            // From the servo's motion on: the direct limiter takes the setpoint's own speed as
+            // the starting point, with nothing left over from the servo's target.
+            self.follow = Follow::Direct;
+            self.previous_target = self.setpoint;
+        }
+        true
+    }
+
+    /// The latest servoj target, followed through `filter` (the newest one wins; refused and
+    /// clamped as [`Self::set_target`]). A filter outside its documented range (lookahead
+    /// 0.03–0.2 s, gain 100–2000) is refused too: the caller checks it as the controller does.
+    pub fn set_servo_target(&mut self, q: [f64; ARM_DOF], filter: ServoFilter) -> bool {
+        let ((l0, l1), (g0, g1)) = (args::LOOKAHEAD_RANGE_S, args::GAIN_RANGE);
+        let valid = (l0..=l1).contains(&filter.lookahead_s) && (g0..=g1).contains(&filter.gain);
+        if !valid {
+            self.rejected_targets += 1;
+            return false;
+        }
+        if !self.accept(q) {
+            return false;
+        }
+        self.follow = match self.follow {
+            Follow::Servo { qd_rad_s, .. } => Follow::Servo { filter, qd_rad_s },
+            // Servoing starts from where the setpoint is, at its speed.
+            Follow::Direct => Follow::Servo { filter, qd_rad_s: self.velocity },
+        };
+        true
+    }
+
+    fn accept(&mut self, q: [f64; ARM_DOF]) -> bool {
         if q.iter().any(|v| !v.is_finite()) {
             self.rejected_targets += 1;
             return false;
@@ -126,6 +208,15 @@ impl ArmController {
         }
         self.target = clamped;
         true
+    }
+
+    /// The servo filter in use, if the target is a servoj target.
+    #[must_use]
+    pub fn servo_filter(&self) -> Option<ServoFilter> {
+        match self.follow {
+            Follow::Servo { filter, .. } => Some(filter),
+            Follow::Direct => None,
+        }
     }
 
     /// Stops the arm: the setpoint stays where it is and targets are ignored until
@@ -139,6 +230,7 @@ impl ArmController {
         // A stopped controller forgets its target: resuming must not jump to an old one.
         self.target = self.setpoint;
         self.previous_target = self.setpoint;
+        self.follow = Follow::Direct;
     }
 
     /// Clears a protective stop ("unlock protective stop" on the dashboard).
@@ -146,6 +238,7 @@ impl ArmController {
         self.stop = None;
         self.target = self.setpoint;
         self.previous_target = self.setpoint;
+        self.follow = Follow::Direct;
     }
 
     #[must_use]
@@ -159,6 +252,13 @@ impl ArmController {
         self.cycle_start = self.setpoint;
         if self.stop.is_some() {
             self.velocity = [0.0; ARM_DOF];
+            return;
+        }
+        if let Follow::Servo { filter, qd_rad_s } = self.follow {
+            let mut qd = qd_rad_s;
+            self.servo_cycle(filter, &mut qd, dt);
+            self.follow = Follow::Servo { filter, qd_rad_s: qd };
+            self.previous_target = self.target;
             return;
         }
         for i in 0..ARM_DOF {
@@ -181,6 +281,35 @@ impl ArmController {
             self.setpoint[i] = next;
         }
         self.previous_target = self.target;
+    }
+
+    /// One cycle of the servo filter toward the target, integrated below the cycle, within
+    /// the acceleration, speed and position limits; `qd` is the filter's velocity.
+    #[allow(clippy::needless_range_loop)] // parallel arrays indexed by joint
+    fn servo_cycle(&mut self, filter: ServoFilter, qd: &mut [f64; ARM_DOF], dt: f64) {
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let n = (dt / ServoFilter::STEP_S).ceil().clamp(1.0, 1e4) as usize;
+        #[allow(clippy::cast_precision_loss)]
+        let h = dt / n as f64;
+        let c = &self.config;
+        for i in 0..ARM_DOF {
+            let (a_max, v_max) = (c.max_acceleration_rad_s2[i], c.max_velocity_rad_s[i]);
+            let (lo, hi) = (c.lower_limit_rad[i], c.upper_limit_rad[i]);
+            let mut q = self.setpoint[i];
+            let mut v = qd[i];
+            for _ in 0..n {
+                let a = (filter.gain * (self.target[i] - (q + filter.lookahead_s * v))).clamp(-a_max, a_max);
+                v = (v + a * h).clamp(-v_max, v_max);
+                q += v * h;
+                if q < lo || q > hi {
+                    q = q.clamp(lo, hi);
+                    v = 0.0;
+                }
+            }
+            qd[i] = v;
+            self.velocity[i] = (q - self.setpoint[i]) / dt;
+            self.setpoint[i] = q;
+        }
     }
 
     /// The setpoint at fraction `alpha` ∈ [0, 1] of the current cycle.
@@ -278,6 +407,86 @@ mod tests {
         c.unlock();
         c.cycle();
         assert_eq!(c.setpoint(), held, "no jump to a target sent while stopped");
+    }
+
+    /// A servoj stream of `path` sampled once per cycle; (time, joint 0) at each cycle's end.
+    fn servo_path(hz: f64, filter: ServoFilter, seconds: f64, path: impl Fn(f64) -> f64) -> Vec<(f64, f64)> {
+        let mut c = controller(hz);
+        c.reset([path(0.0); ARM_DOF]);
+        let dt = 1.0 / hz;
+        (1..=(seconds * hz) as usize)
+            .map(|k| {
+                // The target that reached the controller before the cycle that ends at k·dt.
+                assert!(c.set_servo_target([path((k - 1) as f64 * dt); ARM_DOF], filter));
+                c.cycle();
+                (k as f64 * dt, c.setpoint()[0])
+            })
+            .collect()
+    }
+
+    #[test]
+    fn servoj_trails_a_moving_target_by_its_lookahead_time_at_both_cycles() {
+        for hz in [125.0, 500.0] {
+            for (lookahead, gain) in [(0.1, 300.0), (0.03, 1200.0), (0.2, 100.0)] {
+                let v = 0.2;
+                let out = servo_path(hz, ServoFilter { lookahead_s: lookahead, gain }, 5.0, |t| v * t);
+                // After the transient: q(t) = v (t − lookahead − half a cycle), the half cycle
+                // being the target held over the cycle it arrived for (within the filter's
+                // integration step).
+                let (t, q) = *out.last().expect("samples");
+                let lag = t - q / v - 0.5 / hz;
+                assert!((lag - lookahead).abs() < 5e-4, "{hz} Hz, {lookahead} s / {gain}: lag {lag}");
+            }
+        }
+    }
+
+    #[test]
+    fn servoj_settles_on_a_held_target_and_follows_a_sine_with_a_constant_delay() {
+        let filter = ServoFilter { lookahead_s: 0.1, gain: 300.0 };
+        let out = servo_path(125.0, filter, 3.0, |t| if t > 0.0 { 0.05 } else { 0.0 });
+        let peak = out.iter().map(|s| s.1).fold(f64::MIN, f64::max);
+        // Damping ratio 0.87: an overshoot of e^(−πζ/√(1−ζ²)) ≈ 0.4 % of the step.
+        assert!(peak < 0.05 * 1.006, "peak {peak}");
+        assert!((out.last().expect("samples").1 - 0.05).abs() < 1e-7);
+        // A 0.2 Hz sine: the same delay, and the shape within 0.4 % (the filter is a delay up
+        // to its second-order term, (lookahead²/2 − 1/gain) · q̈: 2.6e-4 rad here).
+        let w = std::f64::consts::TAU * 0.2;
+        let out = servo_path(125.0, filter, 10.0, |t| 0.1 * (w * t).sin());
+        let delay = 0.1 + 0.5 / 125.0;
+        let worst = out
+            .iter()
+            .filter(|s| s.0 > 3.0)
+            .map(|(t, q)| (q - 0.1 * (w * (t - delay)).sin()).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 4e-4, "worst {worst} rad from the delayed target");
+    }
+
+    #[test]
+    fn servoj_keeps_the_limits_and_hands_over_to_direct_targets_without_a_jump() {
+        let mut c = controller(500.0);
+        let dt = 1.0 / 500.0;
+        let stiff = ServoFilter { lookahead_s: 0.03, gain: 2000.0 };
+        assert!(c.set_servo_target([1.0, -1.0, 0.0, 0.0, 0.0, 0.0], stiff));
+        let mut v_prev = [0.0; ARM_DOF];
+        for _ in 0..200 {
+            c.cycle();
+            for (v, p) in c.velocity().iter().zip(&mut v_prev) {
+                assert!(v.abs() <= 3.15 + 1e-9, "speed {v}");
+                assert!((v - *p).abs() <= 15.0 * dt + 1e-9, "acceleration {}", (v - *p) / dt);
+                *p = *v;
+            }
+        }
+        assert!(c.velocity()[0] > 1.0, "still on its way at speed");
+        // A direct target (a stop's first point) continues from the servo's motion.
+        let q = c.setpoint();
+        let next: [f64; ARM_DOF] = std::array::from_fn(|i| q[i] + c.velocity()[i] * dt);
+        assert!(c.set_target(next));
+        c.cycle();
+        assert!(c.servo_filter().is_none());
+        assert!((c.setpoint()[0] - next[0]).abs() < 1e-9, "{} vs {}", c.setpoint()[0], next[0]);
+        // A filter outside the documented range is refused.
+        assert!(!c.set_servo_target(q, ServoFilter { lookahead_s: 0.01, gain: 300.0 }));
+        assert!(!c.set_servo_target(q, ServoFilter { lookahead_s: 0.1, gain: 5000.0 }));
     }
 
     #[test]

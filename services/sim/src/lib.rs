@@ -28,7 +28,7 @@ pub mod ur_controller;
 pub mod world;
 pub mod xela;
 
-pub use arm_controller::{ARM_DOF, ArmControllerConfig, StopReason};
+pub use arm_controller::{ARM_DOF, ArmControllerConfig, ServoFilter, StopReason};
 pub use error::SimError;
 pub use robot::{HAND_DOF, HandDynamicsConfig, RobotConfig};
 pub use scene::{ObjectConfig, SceneLayout};

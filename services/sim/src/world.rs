@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::arm_controller::{ARM_DOF, ArmController, ArmControllerConfig, StopReason};
+use crate::arm_controller::{ARM_DOF, ArmController, ArmControllerConfig, ServoFilter, StopReason};
 use crate::error::SimError;
 use crate::math::{pose_from_na, pose_to_na, vec_from_na, vec_to_na};
 use crate::robot::{HAND_DOF, Robot, RobotConfig, SCENE_GROUP};
@@ -527,6 +527,18 @@ impl Twin {
         } else {
             self.rejected_commands += 1;
             Err(SimError::Command("arm target is not finite".into()))
+        }
+    }
+
+    /// The newest servoj target for the arm, followed through the controller's servo filter
+    /// (lookahead time and gain). Non-finite targets and filters outside the documented
+    /// range are refused.
+    pub fn set_arm_servo_target(&mut self, q_rad: [f64; ARM_DOF], filter: ServoFilter) -> Result<(), SimError> {
+        if self.arm.set_servo_target(q_rad, filter) {
+            Ok(())
+        } else {
+            self.rejected_commands += 1;
+            Err(SimError::Command("servo target is not finite, or its lookahead or gain out of range".into()))
         }
     }
 

@@ -12,7 +12,7 @@ use teleop_rtde::Value;
 use teleop_rtde::control::{robot_mode, robot_status, runtime_state, safety_mode, safety_status};
 use teleop_rtde::variables::Register;
 
-use super::program::{ControlProgram, ProgramEnd, Setpoint};
+use super::program::{ArmTarget, ControlProgram, ProgramEnd, Setpoint};
 use super::registers::Registers;
 use super::{ControllerState, Shared, bump};
 use crate::arm_controller::ARM_DOF;
@@ -291,7 +291,7 @@ fn control_step(shared: &Shared, t: &mut Twin, st: &mut ControllerState, dt: f64
     if let (Some(p), false) = (state.program.as_mut(), state.paused) {
         let step = p.step(&mut state.registers, &setpoint, now, dt);
         if let Some(target) = step.target
-            && let Err(e) = t.set_arm_target(target)
+            && let Err(e) = apply(t, target)
         {
             ended = Some(format!("target refused: {e}"));
         }
@@ -307,7 +307,7 @@ fn control_step(shared: &Shared, t: &mut Twin, st: &mut ControllerState, dt: f64
         }
     } else if let Some(m) = state.stopping.as_mut() {
         if let Some(target) = m.advance(dt) {
-            let _ = t.set_arm_target(target);
+            let _ = apply(t, target);
         }
         if m.is_stopped() {
             state.stopping = None;
@@ -315,6 +315,13 @@ fn control_step(shared: &Shared, t: &mut Twin, st: &mut ControllerState, dt: f64
     }
     if let Some(why) = ended {
         end_program(shared, st, &setpoint, &why);
+    }
+}
+
+fn apply(t: &mut Twin, target: ArmTarget) -> Result<(), crate::SimError> {
+    match target {
+        ArmTarget::Direct(q) => t.set_arm_target(q),
+        ArmTarget::Servo { q_rad, filter } => t.set_arm_servo_target(q_rad, filter),
     }
 }
 

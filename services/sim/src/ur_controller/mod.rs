@@ -17,8 +17,10 @@
 //! family (recognised by its register protocol; other URScript programs are refused with a
 //! text message, as no URScript interpreter is embedded), servoJ, speedJ, speed stop, servo
 //! stop, stopJ, the RTDE input watchdog and stop script. servoJ's lookahead and gain are
-//! range-checked, and the twin's own joint servo (velocity and acceleration limited)
-//! provides the tracking. Currents, temperatures and voltages are nominal constants.
+//! range-checked and parametrise the controller's servo filter
+//! ([`crate::arm_controller::ServoFilter`]: it trails a moving target by the lookahead time,
+//! as a real controller does), which runs once per cycle of simulated time within the joints'
+//! speed and acceleration limits. Currents, temperatures and voltages are nominal constants.
 
 mod cycle;
 mod dashboard_server;

@@ -6,14 +6,16 @@
 //! It is recognised by that protocol in its text (reads of input integer registers, writes
 //! of output integer registers) and by its register offset (`reg_offset_int = 0 | 24`,
 //! default 0); the interpreter then behaves as the program would, one step per controller
-//! cycle. Joint motions (servo targets, speed ramps, decelerations) become joint targets of
-//! the twin's controller.
+//! cycle. Joint motions become joint targets of the twin's controller: servo targets go
+//! through its servo filter (servoj's lookahead time and gain, run once per cycle of simulated
+//! time by [`crate::arm_controller::ArmController`]), speed ramps and decelerations are
+//! trajectories computed here and followed directly.
 
 use teleop_rtde::control::{args, cmd, handshake};
 use teleop_rtde::variables::REGISTER_COUNT;
 
 use super::registers::Registers;
-use crate::arm_controller::ARM_DOF;
+use crate::arm_controller::{ARM_DOF, ServoFilter};
 
 /// The controller's setpoint (position and velocity) at the start of a cycle.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -22,13 +24,31 @@ pub struct Setpoint {
     pub qd_rad_s: [f64; ARM_DOF],
 }
 
+/// A joint target for the twin's controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ArmTarget {
+    /// Followed exactly (within the limits): a trajectory computed by the program.
+    Direct([f64; ARM_DOF]),
+    /// A servoj target, followed through the servo filter.
+    Servo { q_rad: [f64; ARM_DOF], filter: ServoFilter },
+}
+
+impl ArmTarget {
+    #[must_use]
+    pub fn q_rad(&self) -> [f64; ARM_DOF] {
+        match self {
+            Self::Direct(q) | Self::Servo { q_rad: q, .. } => *q,
+        }
+    }
+}
+
 /// A joint-space motion, advanced once per cycle.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Motion {
     /// No new targets: the arm holds the last one.
     Hold,
-    /// servoJ: the newest target wins.
-    Servo { q_rad: [f64; ARM_DOF] },
+    /// servoJ: the newest target wins; the controller's servo filter follows it.
+    Servo { q_rad: [f64; ARM_DOF], filter: ServoFilter },
     /// speedJ: ramp to `qd_goal` with `acceleration`.
     Speed { qd_goal: [f64; ARM_DOF], acceleration: f64, q_rad: [f64; ARM_DOF], qd_rad_s: [f64; ARM_DOF] },
     /// stopJ-like deceleration, all joints stopping together.
@@ -48,17 +68,17 @@ impl Motion {
     }
 
     /// Advances one cycle of `dt` s; the joint target to send, if any.
-    pub fn advance(&mut self, dt: f64) -> Option<[f64; ARM_DOF]> {
+    pub fn advance(&mut self, dt: f64) -> Option<ArmTarget> {
         match self {
             Self::Hold => None,
-            Self::Servo { q_rad } => Some(*q_rad),
+            Self::Servo { q_rad, filter } => Some(ArmTarget::Servo { q_rad: *q_rad, filter: *filter }),
             Self::Speed { qd_goal, acceleration, q_rad, qd_rad_s } => {
                 let dv = *acceleration * dt;
                 for i in 0..ARM_DOF {
                     qd_rad_s[i] += (qd_goal[i] - qd_rad_s[i]).clamp(-dv, dv);
                     q_rad[i] += qd_rad_s[i] * dt;
                 }
-                Some(*q_rad)
+                Some(ArmTarget::Direct(*q_rad))
             }
             Self::Stop { deceleration, q_rad, qd_rad_s } => {
                 for i in 0..ARM_DOF {
@@ -69,7 +89,7 @@ impl Motion {
                     q_rad[i] += 0.5 * (v + v_next) * dt;
                     qd_rad_s[i] = v_next;
                 }
-                Some(*q_rad)
+                Some(ArmTarget::Direct(*q_rad))
             }
         }
     }
@@ -98,7 +118,7 @@ pub enum ProgramEnd {
 /// What one cycle of the program produced.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Step {
-    pub target: Option<[f64; ARM_DOF]>,
+    pub target: Option<ArmTarget>,
     pub end: Option<ProgramEnd>,
 }
 
@@ -255,7 +275,7 @@ impl ControlProgram {
                     return Some(ProgramEnd::Error("servoj: target is not finite".into()));
                 }
                 self.servo_cycles += 1;
-                self.motion = Motion::Servo { q_rad: q };
+                self.motion = Motion::Servo { q_rad: q, filter: ServoFilter { lookahead_s: lookahead, gain } };
                 None
             }
             cmd::SPEEDJ => {
@@ -306,7 +326,7 @@ impl ControlProgram {
     }
 
     /// Where the motion is now: its own state for speed and stop, the controller's setpoint
-    /// otherwise.
+    /// otherwise (servoing included: the servo filter's state is the setpoint).
     fn current(&self, setpoint: &Setpoint) -> Setpoint {
         match &self.motion {
             Motion::Speed { q_rad, qd_rad_s, .. } | Motion::Stop { q_rad, qd_rad_s, .. } => {
@@ -356,7 +376,8 @@ mod tests {
         r.input_double[24 + args::SERVOJ_GAIN] = 300.0;
         r.input_int_written_s[24] = 0.0;
         let s = p.step(&mut r, &still(), 0.0, 0.008);
-        assert_eq!(s.target, Some([0.1, 0.2, 0.3, 0.4, 0.5, 0.6]));
+        let filter = ServoFilter { lookahead_s: 0.1, gain: 300.0 };
+        assert_eq!(s.target, Some(ArmTarget::Servo { q_rad: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6], filter }));
         assert_eq!(r.output_int[24], handshake::READY);
         // A synchronous stop from a moving setpoint answers "done" only once stopped.
         r.input_int[24] = cmd::STOPJ;
@@ -367,7 +388,8 @@ mod tests {
         loop {
             let s = p.step(&mut r, &moving, 0.0, 0.008);
             if let Some(t) = s.target {
-                last = t;
+                assert!(matches!(t, ArmTarget::Direct(_)), "a stop is a trajectory of the program");
+                last = t.q_rad();
             }
             cycles += 1;
             if r.output_int[24] == handshake::DONE {
@@ -395,7 +417,7 @@ mod tests {
         r.input_double[24 + args::SPEEDJ_ACCELERATION] = 1.0;
         let mut q0 = 0.0;
         for _ in 0..125 {
-            q0 = p.step(&mut r, &still(), 0.0, 0.008).target.expect("moving")[0];
+            q0 = p.step(&mut r, &still(), 0.0, 0.008).target.expect("moving").q_rad()[0];
         }
         // 0.5 s ramp (0.125 rad) then 0.5 s at 0.5 rad/s (0.25 rad).
         assert!((q0 - 0.375).abs() < 0.01, "{q0}");
