@@ -25,8 +25,8 @@ pub enum Command {
     Run(RunArgs),
     /// Print a live table of links and streams, from the sites' monitors.
     Latency(LatencyArgs),
-    /// Run a site's zenoh router from its json5 file (what the zenohd container runs), for
-    /// hosts without containers.
+    /// Run a site's zenoh router from its json5 file (zenoh 1.10.2 with the fixed TLS link):
+    /// what each site's router container runs, and what a plain host runs.
     Router(RouterArgs),
     /// Exit 0 when the named services (`<site>/<service>`) are alive on the bus (health checks).
     Alive(AliveArgs),
