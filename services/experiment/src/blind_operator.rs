@@ -242,23 +242,8 @@ impl BlindOperator {
             self.gp_dirty = false;
             self.last_mesh_s = time_s;
             self.counters.meshes += 1;
-            #[allow(clippy::cast_possible_truncation)]
-            let flat = |v: &[[f64; 3]]| v.iter().flat_map(|p| p.map(|x| x as f32)).collect::<Vec<f32>>();
-            let prior = self.gp.gp().prior();
-            #[allow(clippy::cast_possible_truncation)]
-            let mesh = v1::ShapeMesh {
-                header: Some(v1::Header { valid_ns: t_ns, ..Default::default() }),
-                vertices_m: flat(&rec.mesh.vertices),
-                indices: rec.mesh.triangles.iter().flatten().copied().collect(),
-                variance: rec.mesh.variance.iter().map(|v| *v as f32).collect(),
-                normals: flat(&rec.mesh.normals),
-                is_prior: rec.is_prior,
-                contact_count: u32::try_from(rec.contact_count).unwrap_or(u32::MAX),
-                revision: self.counters.meshes,
-                prior_center_m: Some(v1::Vector3 { x: prior.center_m[0], y: prior.center_m[1], z: prior.center_m[2] }),
-                prior_radius_m: prior.radius_m,
-                stage_ms: rec.times.as_array().to_vec(),
-            };
+            let mesh =
+                teleop_follower::gp_estimator::to_message(&rec, self.counters.meshes, self.gp.gp().prior(), t_ns);
             self.mesh = Some(mesh);
         }
     }

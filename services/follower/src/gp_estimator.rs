@@ -189,8 +189,11 @@ fn trial_prior(state: &v1::TrialState) -> Option<SpherePrior> {
     SpherePrior::new([c.x, c.y, c.z], state.prior_radius_m).ok()
 }
 
+/// The wire form of a reconstruction (what the VR scene draws): f32 vertices, normals and
+/// variances, the prior it started from and the stage times.
 #[allow(clippy::cast_possible_truncation)]
-fn to_message(rec: &Reconstruction, revision: u64, prior: SpherePrior, valid_ns: i64) -> v1::ShapeMesh {
+#[must_use]
+pub fn to_message(rec: &Reconstruction, revision: u64, prior: SpherePrior, valid_ns: i64) -> v1::ShapeMesh {
     let flat = |v: &[[f64; 3]]| v.iter().flat_map(|p| p.map(|x| x as f32)).collect::<Vec<f32>>();
     v1::ShapeMesh {
         header: Some(v1::Header { valid_ns, ..v1::Header::default() }),
