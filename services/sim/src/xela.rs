@@ -5,7 +5,9 @@
 //!
 //! The frames are paced by the wall clock, as a XELA server's are: when the twin's physics
 //! falls behind real time the stream keeps its rate and each frame carries the newest sample
-//! of the taxel model, stamped with the wall time it was sent. The emitter never waits for
+//! of the taxel model, stamped with the wall time the sampler took it (so a sample repeated
+//! while the physics is behind keeps its own time, and the fingertips' readings line up with
+//! the hand's positions, stamped the same way by the CAN emulation). The emitter never waits for
 //! the twin: a sampler thread copies each new sample out under the twin's lock (a lagging
 //! physics steps back to back and holds that lock almost all the time; an emitter that took
 //! it for every frame missed frames, and the driver saw the stream go stale).
