@@ -7,6 +7,11 @@
 //! schedules of the paper's experiment ([`schedule`]) and the trials file written in the
 //! schema of `teleop-analysis` ([`trials_csv`]).
 //!
+//! Two operators play the human's part: [`scripted_operator`], a sighted reference that plans
+//! from the twin's ground truth (what `teleop demo` and `teleop experiment` still run), and
+//! [`blind_operator`], the autopilot on the follower's own perception path (taxels, contact
+//! detector, GP mesh); the latter does not complete trials yet (its test says why).
+//!
 //! What it must never do: let the truth reach the operator. The ground truth is read on the
 //! follower site only, by the scorer; the operator's side gets phases, timers and the target
 //! marker (what the paper's VR scene shows) and nothing about where the object really is.
