@@ -107,8 +107,12 @@ impl Drop for Model {
 }
 
 fn driver_on(bus: memory::MemoryBus) -> AllegroDriver {
+    driver_with(bus, DriverConfig { stream_timeout_ms: 100.0, restart_after_ms: 300.0, ..DriverConfig::default() })
+}
+
+/// A driver whose first connection gets `bus` (later ones fail: the bus is gone).
+fn driver_with(bus: impl CanBus + 'static, cfg: DriverConfig) -> AllegroDriver {
     let slot = Arc::new(Mutex::new(Some(bus)));
-    let cfg = DriverConfig { stream_timeout_ms: 100.0, restart_after_ms: 300.0, ..DriverConfig::default() };
     AllegroDriver::start_with(
         cfg,
         Box::new(move || match slot.lock().expect("slot").take() {
@@ -240,40 +244,27 @@ impl CanBus for StampedBus {
     }
 }
 
-fn driver_on_stamped(bus: memory::MemoryBus, behind_ns: i64) -> AllegroDriver {
-    let slot = Arc::new(Mutex::new(Some(StampedBus { inner: bus, behind_ns })));
-    AllegroDriver::start_with(
-        DriverConfig::default(),
-        Box::new(move || match slot.lock().expect("slot").take() {
-            Some(b) => Ok(Box::new(b) as Box<dyn CanBus>),
-            None => Err(crate::error::CanError::Closed),
-        }),
-    )
-    .expect("driver starts")
+/// The reading of a running driver on a [`StampedBus`] `behind_ns`, and how long before now
+/// it is stamped.
+fn stamped_reading(behind_ns: i64) -> (crate::driver::HandReading, i64) {
+    let (drv_bus, hand_bus) = memory::pair();
+    let _model = Model::start(hand_bus, None);
+    let driver = driver_with(StampedBus { inner: drv_bus, behind_ns }, DriverConfig::default());
+    let h = driver.handle();
+    wait_for("running", || h.reading().status == DriverStatus::Running);
+    let r = h.reading();
+    (r, crate::driver::now_ns() - r.stamp_ns)
 }
 
 #[test]
 fn positions_carry_the_transport_stamp_unless_it_is_on_another_clock() {
     // 300 ms behind: a backlog; the reading is dated when the frames were received.
-    let (drv_bus, hand_bus) = memory::pair();
-    let _model = Model::start(hand_bus, None);
-    let driver = driver_on_stamped(drv_bus, 300_000_000);
-    let h = driver.handle();
-    wait_for("running", || h.reading().status == DriverStatus::Running);
-    let r = h.reading();
-    let behind = crate::driver::now_ns() - r.stamp_ns;
+    let (r, behind) = stamped_reading(300_000_000);
     assert!((300_000_000..2_000_000_000).contains(&behind), "stamped {behind} ns before now");
     assert_eq!(r.counters.unsynced_stamps, 0);
-    drop(driver);
 
     // An hour off: not this host's clock; stamped on processing, and counted.
-    let (drv_bus, hand_bus) = memory::pair();
-    let _model = Model::start(hand_bus, None);
-    let driver = driver_on_stamped(drv_bus, 3_600_000_000_000);
-    let h = driver.handle();
-    wait_for("running", || h.reading().status == DriverStatus::Running);
-    let r = h.reading();
-    let behind = crate::driver::now_ns() - r.stamp_ns;
+    let (r, behind) = stamped_reading(3_600_000_000_000);
     assert!((0..2_000_000_000).contains(&behind), "stamped {behind} ns before now");
     assert!(r.counters.unsynced_stamps > 0);
 }
