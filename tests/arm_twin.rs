@@ -21,6 +21,8 @@ use teleop_sim::ur_controller::{UrController, UrControllerConfig};
 use teleop_ur5::{Ur5Driver, Ur5DriverConfig};
 
 const WAIT: Duration = Duration::from_secs(120);
+/// Simulated seconds per wall second of the twin in these tests.
+const TWIN_SPEED: f64 = 0.5;
 
 struct Rig {
     runner: Runner,
@@ -40,6 +42,11 @@ struct Rig {
 impl Rig {
     async fn new(address: &str, tweak: impl FnOnce(&mut ArmControlConfig)) -> Rig {
         let twin_cfg = TwinServiceConfig {
+            // Half real time: every figure here is read on the twin's clock, and at half speed
+            // the twin, its controller emulation, the driver, arm control and the test's own
+            // sender keep their cycles on a loaded 2-core machine (at full speed a CI run saw
+            // the sender starve for a second and the controller skip most of its cycles).
+            speed: TWIN_SPEED,
             controller: UrControllerConfig {
                 address: address.parse().expect("address"),
                 unlock_delay_s: 0.5,
@@ -166,6 +173,21 @@ impl Rig {
         seen
     }
 
+    /// Streams one target until at least `sim_s` of twin time has passed and at least
+    /// `commands` were sent; returns the hand positions seen.
+    async fn stream_at_least(&self, sim_s: f64, commands: usize, target: &Isometry3<f64>) -> Vec<Point3<f64>> {
+        let t0 = self.sim_time();
+        let wall = Instant::now();
+        let mut seen = Vec::new();
+        while self.sim_time() - t0 < sim_s || seen.len() < commands {
+            assert!(wall.elapsed() < WAIT * 2, "the twin does not advance");
+            self.send(target, true).await;
+            seen.push(Point3::from(self.hand().translation.vector));
+            tokio::time::sleep(Duration::from_millis(4)).await;
+        }
+        seen
+    }
+
     async fn wait_sim(&self, sim_s: f64) {
         let t0 = self.sim_time();
         let wall = Instant::now();
@@ -257,8 +279,14 @@ async fn target_pose_stream_moves_the_tcp_along_the_path() {
         let start = rig.hand();
         a = Point3::from(start.translation.vector);
         b = a + d;
-        seen = rig.stream_for(4.0, true, |t| shifted(&start, d * smoothstep(t / 3.0))).await;
-        rig.wait_sim(0.5).await;
+        seen = rig.stream_for(3.0, true, |t| shifted(&start, d * smoothstep(t / 3.0))).await;
+        // Then the end target, as an operator holding still keeps sending it. On a loaded
+        // machine the test's own sender can starve for a second or more (a CI run saw gaps of
+        // 400 ms and the stream end 14 mm short): the end is judged after the target has been
+        // streamed for at least 1 s of twin time and 100 commands, however long that takes.
+        let goal = shifted(&start, d);
+        let settle = rig.stream_at_least(1.0, 100, &goal).await;
+        seen.extend(settle);
         end = Point3::from(rig.hand().translation.vector);
         worst = seen.iter().map(|p| distance_to_segment(p, &a, &b)).fold(0.0, f64::max);
         println!(
