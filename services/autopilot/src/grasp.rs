@@ -26,12 +26,30 @@ pub const OPEN: ([f64; 4], [f64; 4]) = ([0.0, 0.0, 0.0, 0.0], [1.0, 0.2, 0.0, 0.
 /// The closed grasp the PD pulls towards (the box stops the fingers well before it).
 pub const CLOSED: ([f64; 4], [f64; 4]) = ([0.0, 1.3, 1.3, 1.3], [1.3, 0.9, 1.0, 1.0]);
 
+/// The thumb laid beside the palm, its tip bent in (joint 0 at its lower limit): for the
+/// search with the flat open hand. Opposed (as in [`OPEN`]) the thumb hangs about 10 cm
+/// below the fingertips of a palm-down hand, so a descent onto a low box would put it on the
+/// table first; tucked it stays within 2 cm of the fingertips' height, beside the hand.
+pub const THUMB_TUCKED: [f64; 4] = [0.263, 0.0, 0.5, 0.5];
+
 /// Finger joint targets for a closure between 0 (open) and 1 (closed).
 #[must_use]
 pub fn closure_posture(c: f64) -> [f64; 16] {
     let (o, k) = (posture(OPEN.0, OPEN.1), posture(CLOSED.0, CLOSED.1));
     let c = c.clamp(0.0, 1.0);
     std::array::from_fn(|i| o[i] + c * (k[i] - o[i]))
+}
+
+/// [`closure_posture`] with the thumb moved towards [`THUMB_TUCKED`] by `tuck` (0: as the
+/// closure has it, 1: tucked).
+#[must_use]
+pub fn hand_posture(closure: f64, tuck: f64) -> [f64; 16] {
+    let mut q = closure_posture(closure);
+    let t = tuck.clamp(0.0, 1.0);
+    for (v, tucked) in q[12..16].iter_mut().zip(THUMB_TUCKED) {
+        *v += t * (tucked - *v);
+    }
+    q
 }
 
 /// Palm height above the top face for the top grasp (m): the thumb reaches deeper than the
@@ -152,6 +170,31 @@ mod tests {
         let tcp = g.grasp_tcp(&top, std::f64::consts::FRAC_PI_2, v1::ObjectConfig::O1);
         let palm = tcp * g.tcp_in_palm.inverse();
         assert!((palm.translation.z - 0.16).abs() < 1e-9 && (palm.translation.x - 0.43).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_tucked_thumb_stays_near_the_fingertips_height() {
+        let model = Model::ur5_allegro().expect("model");
+        let tips = |q: [f64; 16]| {
+            let mut full = model.reference_configuration();
+            for (n, v) in names::HAND_JOINTS.iter().zip(q) {
+                full[model.dof_index(n).expect("joint")] = v;
+            }
+            let mut poses = model.new_poses();
+            model.forward_kinematics(&full, &mut poses).expect("fk");
+            let palm = *poses.get(model.frame(names::PALM).expect("palm"));
+            // Height below the palm's face (along its outward normal, palm x), m.
+            names::FINGERTIPS.map(|n| {
+                let p = poses.get(model.frame(n).expect("tip")).translation.vector;
+                palm.inverse_transform_point(&Point3::from(p)).x
+            })
+        };
+        let opposed = tips(hand_posture(0.0, 0.0));
+        let tucked = tips(hand_posture(0.0, 1.0));
+        assert!(opposed[3] - opposed[1] > 0.08, "opposed thumb hangs below: {opposed:?}");
+        assert!((tucked[3] - tucked[1]).abs() < 0.025, "tucked thumb near the tips' height: {tucked:?}");
+        assert_eq!(&tucked[..3], &opposed[..3], "the fingers do not move");
+        assert_eq!(hand_posture(0.7, 0.0), closure_posture(0.7));
     }
 
     #[test]

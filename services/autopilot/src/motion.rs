@@ -1,6 +1,6 @@
 //! How the operator's hand moves: the commanded hand pose goes towards a goal at a bounded
 //! linear and angular speed, as a person moves a haptic device steadily; the finger closure
-//! ramps at a bounded rate.
+//! and the thumb's tuck ramp at a bounded rate.
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
@@ -9,12 +9,14 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 pub struct Mover {
     pub pose: Isometry3<f64>,
     pub closure: f64,
+    /// The thumb between its closure's posture (0) and tucked beside the palm (1).
+    pub tuck: f64,
 }
 
 impl Mover {
     #[must_use]
     pub fn new(pose: Isometry3<f64>) -> Self {
-        Self { pose, closure: 0.0 }
+        Self { pose, closure: 0.0, tuck: 0.0 }
     }
 
     /// One step of `dt_s` towards `goal`; returns the remaining distance (m) and angle (rad).
@@ -36,11 +38,20 @@ impl Mover {
 
     /// One step of the closure towards `goal` at `rate_per_s`; whether it is there.
     pub fn close(&mut self, goal: f64, rate_per_s: f64, dt_s: f64) -> bool {
-        let d = goal - self.closure;
-        let max = rate_per_s * dt_s;
-        self.closure = if d.abs() <= max { goal } else { self.closure + max * d.signum() };
-        (self.closure - goal).abs() < 1e-9
+        ramp(&mut self.closure, goal, rate_per_s * dt_s)
     }
+
+    /// One step of the thumb's tuck towards `goal` at `rate_per_s`; whether it is there.
+    pub fn tuck_to(&mut self, goal: f64, rate_per_s: f64, dt_s: f64) -> bool {
+        ramp(&mut self.tuck, goal, rate_per_s * dt_s)
+    }
+}
+
+/// Moves `value` towards `goal` by at most `max`; whether it is there.
+fn ramp(value: &mut f64, goal: f64, max: f64) -> bool {
+    let d = goal - *value;
+    *value = if d.abs() <= max { goal } else { *value + max * d.signum() };
+    (*value - goal).abs() < 1e-9
 }
 
 #[cfg(test)]
@@ -60,5 +71,7 @@ mod tests {
         assert!((m.pose.translation.vector - goal.translation.vector).norm() < 1e-12);
         assert!(m.pose.rotation.angle_to(&goal.rotation) < 1e-9);
         assert!(!m.close(1.0, 2.0, 0.1) && (m.closure - 0.2).abs() < 1e-12);
+        assert!(!m.tuck_to(1.0, 4.0, 0.1) && (m.tuck - 0.4).abs() < 1e-12);
+        assert!(m.tuck_to(0.0, 4.0, 0.1) && m.tuck == 0.0);
     }
 }

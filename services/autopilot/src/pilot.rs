@@ -18,7 +18,7 @@ use teleop_kinematics::Model;
 use teleop_msgs::{convert, v1};
 
 use crate::error::AutopilotError;
-use crate::grasp::{HandGeometry, closure_posture};
+use crate::grasp::{HandGeometry, hand_posture};
 use crate::mesh_pose::{self, BoxKnowledge, MeshPoseConfig};
 use crate::motion::Mover;
 use crate::probe::{self, Belief};
@@ -50,6 +50,11 @@ pub struct AutopilotConfig {
     pub min_height_fraction: f64,
     /// An estimate farther than this from the hemisphere's centre is not believed (m).
     pub max_estimate_shift_m: f64,
+    /// The commanded pose waits while it is this far ahead of the hand the operator sees (m,
+    /// rad): a person moving the device watches the robot follow, and does not carry on down
+    /// to a pose the arm has refused.
+    pub max_lead_m: f64,
+    pub max_lead_rad: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -68,6 +73,8 @@ impl Default for AutopilotConfig {
             mesh_pose: MeshPoseConfig::default(),
             min_height_fraction: 0.55,
             max_estimate_shift_m: 0.05,
+            max_lead_m: 0.03,
+            max_lead_rad: 0.25,
         }
     }
 }
@@ -90,6 +97,11 @@ struct Waypoint {
     speed_m_s: f64,
     until_touch: bool,
     dwell_s: f64,
+    /// The thumb's tuck to reach on the way (none: as it is).
+    tuck: Option<f64>,
+    /// A probe's closure: it stops closing once the thumb and a finger both feel the object
+    /// (squeezing on would push a box the hand is not centred on).
+    until_grip: bool,
 }
 
 /// The blind operator.
@@ -112,7 +124,17 @@ pub struct Autopilot {
 }
 
 fn waypoint(pose: Isometry3<f64>, closure: f64, speed_m_s: f64) -> Waypoint {
-    Waypoint { pose, closure, speed_m_s, until_touch: false, dwell_s: 0.0 }
+    Waypoint { pose, closure, speed_m_s, until_touch: false, dwell_s: 0.0, tuck: None, until_grip: false }
+}
+
+/// A waypoint of the search with the flat hand: the thumb tucked beside the palm.
+fn flat(pose: Isometry3<f64>, speed_m_s: f64) -> Waypoint {
+    Waypoint { tuck: Some(1.0), ..waypoint(pose, 0.0, speed_m_s) }
+}
+
+/// A waypoint where the thumb comes out of its tuck, before a grasp.
+fn untucked(pose: Isometry3<f64>, speed_m_s: f64) -> Waypoint {
+    Waypoint { tuck: Some(0.0), ..waypoint(pose, 0.0, speed_m_s) }
 }
 
 fn raised(p: &Isometry3<f64>, dz: f64) -> Isometry3<f64> {
@@ -226,10 +248,10 @@ impl Autopilot {
             ),
             current.rotation,
         );
-        self.queue.push_back(waypoint(up, 0.0, self.cfg.travel_speed_m_s));
-        self.queue.push_back(waypoint(above, 0.0, self.cfg.travel_speed_m_s));
+        self.queue.push_back(flat(up, self.cfg.travel_speed_m_s));
+        self.queue.push_back(flat(above, self.cfg.travel_speed_m_s));
         self.search_floor = Some(floor);
-        let mut down = waypoint(floor, 0.0, self.cfg.careful_speed_m_s);
+        let mut down = flat(floor, self.cfg.careful_speed_m_s);
         down.until_touch = true;
         self.queue.push_back(down);
         self.stage = Stage::Searching;
@@ -277,10 +299,11 @@ impl Autopilot {
         );
         self.queue.push_back(waypoint(current, 0.0, self.cfg.travel_speed_m_s));
         self.queue.push_back(waypoint(up, 0.0, self.cfg.travel_speed_m_s));
-        self.queue.push_back(waypoint(hover, 0.0, self.cfg.travel_speed_m_s));
+        self.queue.push_back(untucked(hover, self.cfg.travel_speed_m_s));
         self.queue.push_back(waypoint(g, 0.0, self.cfg.careful_speed_m_s));
         let mut close = waypoint(g, 1.0, self.cfg.careful_speed_m_s);
         close.dwell_s = 0.3;
+        close.until_grip = true;
         self.queue.push_back(close);
         self.queue.push_back(waypoint(g, 0.0, self.cfg.careful_speed_m_s));
     }
@@ -344,7 +367,7 @@ impl Autopilot {
         let (travel, careful) = (self.cfg.travel_speed_m_s, self.cfg.careful_speed_m_s);
         self.queue.push_back(waypoint(current, 0.0, travel));
         self.queue.push_back(waypoint(up, 0.0, travel));
-        self.queue.push_back(waypoint(hover, 0.0, travel));
+        self.queue.push_back(untucked(hover, travel));
         self.queue.push_back(waypoint(g, 0.0, careful));
         let mut close = waypoint(g, 1.0, careful);
         close.dwell_s = self.cfg.settle_s;
@@ -384,9 +407,17 @@ impl Autopilot {
             self.dwell_since = None;
             return;
         }
+        let lead = (mover.pose.translation.vector - view.hand_pose.translation.vector).norm();
+        if lead > self.cfg.max_lead_m || mover.pose.rotation.angle_to(&view.hand_pose.rotation) > self.cfg.max_lead_rad
+        {
+            // Wait for the robot.
+            return;
+        }
         let (d, a) = mover.step(&w.pose, w.speed_m_s, self.cfg.turn_rad_s, dt_s);
-        let closed = mover.close(w.closure, self.cfg.close_rate_per_s, dt_s);
-        if d < 1e-4 && a < 1e-3 && closed {
+        let gripped = w.until_grip && view.touching(3) && (0..3).any(|f| view.touching(f));
+        let closed = gripped || mover.close(w.closure, self.cfg.close_rate_per_s, dt_s);
+        let tucked = w.tuck.is_none_or(|t| mover.tuck_to(t, self.cfg.close_rate_per_s, dt_s));
+        if d < 1e-4 && a < 1e-3 && closed && tucked {
             let since = *self.dwell_since.get_or_insert(view.time_s);
             if view.time_s - since >= w.dwell_s {
                 self.queue.pop_front();
@@ -419,7 +450,7 @@ impl Autopilot {
             // The glove felt a touch the protocol did not count: press again.
             (v1::TrialPhase::Explore, Stage::Touched) if self.queue.is_empty() => {
                 if let Some(floor) = self.search_floor {
-                    let mut down = waypoint(floor, 0.0, self.cfg.careful_speed_m_s * 0.5);
+                    let mut down = flat(floor, self.cfg.careful_speed_m_s * 0.5);
                     down.until_touch = true;
                     self.queue.push_back(down);
                     self.stage = Stage::Searching;
@@ -465,7 +496,7 @@ impl Autopilot {
             hand: v1::HandCommand {
                 header: None,
                 glove_angles_rad: Vec::new(),
-                joint_targets_rad: closure_posture(mover.closure).to_vec(),
+                joint_targets_rad: hand_posture(mover.closure, mover.tuck).to_vec(),
                 enable: true,
                 hold: false,
                 energy_j: Vec::new(),

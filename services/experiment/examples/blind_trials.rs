@@ -1,6 +1,7 @@
 //! Runs a schedule (default `quick`) with the blind autopilot on the twin and prints each
 //! trial's result with the operator's perception figures: `cargo run --example blind_trials
-//! -p teleop-experiment -- [schedule] [seed]`.
+//! -p teleop-experiment -- [schedule] [seed]`; `RUST_LOG=blind_operator=debug` also traces
+//! what the operator sees and does, about twice a second.
 
 use teleop_autopilot::AutopilotConfig;
 use teleop_experiment::Schedule;
@@ -10,6 +11,10 @@ use teleop_experiment::twin_trial::run_trial;
 use teleop_sim::{Twin, TwinConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     let mut args = std::env::args().skip(1);
     let schedule = args.next().unwrap_or_else(|| "quick".into());
     let seed: u64 = args.next().map_or(Ok(1), |s| s.parse())?;
@@ -28,7 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             true
         })?;
         println!(
-            "{} success {} d {:.2} cm α {:.2}° t {:.1} s | estimate {} {:.2} cm {:.2}° | contacts {} | {} | ik {:?} .. {:?} | stage {:?} counters {:?} | wall {:.0} s",
+            "{} success {} d {:.2} cm α {:.2}° t {:.1} s | estimate {} {:.2} cm {:.2}° | contacts {} | {} | ik {:?} .. {:?} | stage {:?} counters {:?} | detector {:?} | wall {:.0} s",
             trial.trial_id(),
             r.success,
             r.position_error_cm,
@@ -43,6 +48,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             op.last_ik_error,
             op.pilot().stage(),
             op.counters,
+            op.detector_counters(),
             wall.elapsed().as_secs_f64()
         );
     }

@@ -45,6 +45,8 @@ const CLOCK_OFFSET_S: f64 = 1.0;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct HarnessCounters {
     pub tactile_frames: u64,
+    /// Tactile frames in which at least one fingertip was in contact.
+    pub touch_frames: u64,
     pub contacts: u64,
     pub meshes: u64,
     pub ik_failures: u64,
@@ -179,6 +181,12 @@ impl BlindOperator {
         &self.pilot
     }
 
+    /// What the contact detector counted (placed, dropped by reason) in this trial.
+    #[must_use]
+    pub fn detector_counters(&self) -> &teleop_follower::contact_detector::DetectorCounters {
+        &self.detector.counters
+    }
+
     /// The newest mesh the operator has seen.
     #[must_use]
     pub fn mesh(&self) -> Option<&v1::ShapeMesh> {
@@ -226,6 +234,9 @@ impl BlindOperator {
                 self.counters.tactile_frames += 1;
                 self.forces = forces_message(&p);
                 let frame = frame_message(&p);
+                if frame.sensors.iter().any(|s| s.in_contact) {
+                    self.counters.touch_frames += 1;
+                }
                 let _ = self.detector.on_frame(&frame, t_ns);
             }
         }
@@ -273,6 +284,7 @@ impl BlindOperator {
             Err(e) => e.to_string(),
         };
         self.counters.ik_failures += 1;
+        tracing::debug!(target: "blind_operator", "IK refused {:.3?} from {q_now:.3?}: {refused}", target.translation.vector);
         if self.first_ik_error.is_none() {
             self.first_ik_error = Some(refused.clone());
         }
@@ -317,7 +329,10 @@ impl TwinOperator for BlindOperator {
     fn begin(&mut self, twin: &Twin, state: &v1::TrialState) -> Result<(), ExperimentError> {
         self.pilot.reset();
         self.processor.recapture();
-        self.detector.reset();
+        // A fresh detector, not a reset one: the twin's clock starts again at every trial, and
+        // a reset keeps the state histories, which would refuse the earlier stamps.
+        self.detector = ContactDetector::new(ContactDetectorConfig::default())
+            .map_err(|reason| ExperimentError::Invalid { what: "contact detector", reason })?;
         let prior =
             state.prior_center_m.as_ref().and_then(|c| SpherePrior::new([c.x, c.y, c.z], state.prior_radius_m).ok());
         self.gp = Self::estimator(&self.gp_config, prior)?;
@@ -380,6 +395,23 @@ impl TwinOperator for BlindOperator {
                 .step(&view)
                 .map_err(|e| ExperimentError::Invalid { what: "autopilot", reason: e.to_string() })?;
             offered = cmds.estimate;
+            // About twice a second: what the operator sees and does (RUST_LOG=blind_operator=debug).
+            if step.is_multiple_of(per_cycle * 62) && tracing::enabled!(target: "blind_operator", tracing::Level::DEBUG)
+            {
+                let target = cmds.arm.target_pose.as_ref().and_then(|p| convert::to_isometry(p).ok()).map(|t| base * t);
+                tracing::debug!(
+                    target: "blind_operator",
+                    "t {time_s:.2} phase {} stage {:?} hand {:.3?} tips z {:.3?} target {:.3?} forces {:.2?} ik failures {} joint move {}",
+                    state.phase,
+                    self.pilot.stage(),
+                    hand_pose.translation.vector.as_slice(),
+                    fingertips.map(|p| p.z),
+                    target.map(|t| t.translation.vector),
+                    self.forces.normal_force_n,
+                    self.counters.ik_failures,
+                    self.joint_goal.is_some()
+                );
+            }
             if cmds.arm.enable
                 && let Some(target) = cmds.arm.target_pose.as_ref().and_then(|p| convert::to_isometry(p).ok())
                 && let Some(q) = self.solve(&target, &arm.q_rad)

@@ -10,7 +10,8 @@
 //! Two operators play the human's part: [`scripted_operator`], a sighted reference that plans
 //! from the twin's ground truth (what `teleop demo` and `teleop experiment` still run), and
 //! [`blind_operator`], the autopilot on the follower's own perception path (taxels, contact
-//! detector, GP mesh); the latter does not complete trials yet (its test says why).
+//! detector, GP mesh; `--operator blind`); it completes some trials, not yet the paper's share
+//! (its test says what fails).
 //!
 //! What it must never do: let the truth reach the operator. The ground truth is read on the
 //! follower site only, by the scorer; the operator's side gets phases, timers and the target

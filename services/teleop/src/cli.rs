@@ -83,6 +83,31 @@ pub struct DemoArgs {
     /// `--duration`, so the VR page stays up).
     #[arg(long)]
     pub exit_after_trial: bool,
+    /// Who plays the operator in the demo's trial.
+    #[arg(long, value_enum, default_value_t = OperatorArg::Scripted)]
+    pub operator: OperatorArg,
+}
+
+/// The operator of the twin's trials.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OperatorArg {
+    /// The sighted reference: plans from the twin's true start pose (what the twin's arm and
+    /// hand achieve with perfect perception).
+    Scripted,
+    /// The blind autopilot: perceives only through the fingertips, the contact detector and
+    /// the GP mesh, as the human does in the paper.
+    Blind,
+}
+
+impl OperatorArg {
+    /// How the output names it.
+    #[must_use]
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Scripted => "scripted, sighted reference",
+            Self::Blind => "blind autopilot",
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -100,6 +125,9 @@ pub struct ExperimentArgs {
     /// No progress bar (one line per trial only).
     #[arg(long)]
     pub no_progress: bool,
+    /// Who plays the operator.
+    #[arg(long, value_enum, default_value_t = OperatorArg::Scripted)]
+    pub operator: OperatorArg,
 }
 
 #[derive(Debug, Args)]

@@ -60,7 +60,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             }
         }
         // One trial of the paper's protocol, on a twin of its own beside the sites (the
-        // scripted, sighted reference operator), its trial state on the follower bus.
+        // operator `--operator` names), its trial state on the follower bus.
         let trial = if args.no_trial || args.synthetic_scene {
             None
         } else {
@@ -68,13 +68,16 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
                 anyhow::bail!("--trial-speed must be a finite number ≥ 0 (0: as fast as the physics runs)");
             }
             println!(
-                "  trial     {} at {}× real time (operator: scripted, sighted reference); scores follow when it ends",
-                args.object, args.trial_speed
+                "  trial     {} at {}× real time (operator: {}); scores follow when it ends",
+                args.object,
+                args.trial_speed,
+                args.operator.describe()
             );
             let bus = follower.bus.clone();
             Some(
                 experiment::spawn_demo_trial(
                     args.object,
+                    args.operator,
                     args.trial_speed,
                     &bus,
                     shutdown.clone(),

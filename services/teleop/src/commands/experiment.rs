@@ -4,9 +4,10 @@
 //! `runs/<time>/trials.csv` (the schema `teleop report` reads), and a per-configuration
 //! summary at the end.
 //!
-//! The operator is the sighted scripted reference (`scripted`): it plans from the twin's true
-//! start pose, so its figures say what the twin's arm and hand achieve with perfect
-//! perception, not what a blind operator achieves.
+//! The operator (`--operator`) is the sighted scripted reference by default (`scripted`: it
+//! plans from the twin's true start pose, so its figures say what the twin's arm and hand
+//! achieve with perfect perception), or the blind autopilot (`blind`: it perceives through the
+//! fingertips, the contact detector and the GP mesh only, as the paper's operators did).
 
 use std::path::PathBuf;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -14,13 +15,26 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
 use teleop_experiment::Schedule;
+use teleop_experiment::blind_operator::BlindOperator;
 use teleop_experiment::protocol::ProtocolConfig;
 use teleop_experiment::runner::{Progress, Summary, run_schedule};
 use teleop_experiment::scripted_operator::ScriptedOperator;
+use teleop_experiment::twin_trial::TwinOperator;
 use teleop_msgs::v1;
 use teleop_sim::TwinConfig;
 
-use crate::cli::ExperimentArgs;
+use crate::cli::{ExperimentArgs, OperatorArg};
+
+/// The operator `kind` names, with the phrase the output uses for it.
+pub fn operator(kind: OperatorArg) -> anyhow::Result<(Box<dyn TwinOperator + Send>, &'static str)> {
+    let op: Box<dyn TwinOperator + Send> = match kind {
+        OperatorArg::Scripted => Box::new(ScriptedOperator::default()),
+        OperatorArg::Blind => Box::new(
+            BlindOperator::new(teleop_autopilot::AutopilotConfig::default()).context("building the blind autopilot")?,
+        ),
+    };
+    Ok((op, kind.describe()))
+}
 
 /// `runs/<UTC time>` under `root`.
 pub fn run_dir(root: &std::path::Path) -> PathBuf {
@@ -65,8 +79,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     };
     let csv = dir.join("trials.csv");
     let protocol = ProtocolConfig::default();
+    let (mut operator, who) = operator(args.operator)?;
     println!(
-        "teleop experiment: schedule '{}' ({} trials) on the twin, operator: scripted (sighted reference)",
+        "teleop experiment: schedule '{}' ({} trials) on the twin, operator: {who}",
         schedule.name,
         schedule.len()
     );
@@ -82,8 +97,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     bar.enable_steady_tick(Duration::from_millis(250));
     let mut ok = 0usize;
     let mut done = 0usize;
-    let mut operator = ScriptedOperator::default();
-    let summary = run_schedule(&schedule, &mut operator, &protocol, TwinConfig::default(), &csv, |p| {
+    let summary = run_schedule(&schedule, operator.as_mut(), &protocol, TwinConfig::default(), &csv, |p| {
         match p {
             Progress::State(t, s, _) => bar.set_message(format!(
                 "{} {} {:.0} s left | success {ok}/{done}",
@@ -126,6 +140,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
 /// triggers it when the trial is over if `exit_after`.
 pub async fn spawn_demo_trial(
     object: teleop_sim::ObjectConfig,
+    operator_kind: OperatorArg,
     speed: f64,
     follower: &teleop_bus::Bus,
     shutdown: teleop_bus::Shutdown,
@@ -140,12 +155,12 @@ pub async fn spawn_demo_trial(
         t.seed = SystemTime::now().duration_since(UNIX_EPOCH).map_or(1, |d| d.as_secs());
     }
     let csv = run_dir(&PathBuf::from("runs")).join("trials.csv");
+    let (mut operator, who) = operator(operator_kind)?;
     let thread = std::thread::Builder::new().name("demo-trial".into()).spawn(move || {
         let start = std::time::Instant::now();
         let mut sim_start: Option<f64> = None;
-        let mut operator = ScriptedOperator::default();
         let result =
-            run_schedule(&schedule, &mut operator, &ProtocolConfig::default(), TwinConfig::default(), &csv, |p| {
+            run_schedule(&schedule, operator.as_mut(), &ProtocolConfig::default(), TwinConfig::default(), &csv, |p| {
                 if let Progress::State(_, s, twin_s) = p {
                     let mut s = s.clone();
                     if let Err(e) = publisher.put_blocking(&mut s) {
@@ -164,7 +179,7 @@ pub async fn spawn_demo_trial(
             });
         match result {
             Ok(summary) if summary.overall.trials > 0 && !shutdown.is_triggered() => {
-                println!("teleop demo: trial {object} scored (operator: scripted, sighted reference)");
+                println!("teleop demo: trial {object} scored (operator: {who})");
                 print_summary(&summary);
                 println!("  trials    {}", csv.display());
             }
