@@ -531,3 +531,101 @@ impl Autopilot {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grasp::THUMB_TUCKED;
+
+    fn trial() -> v1::TrialState {
+        let target = Isometry3::from_parts(
+            Translation3::new(0.45, 0.11, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
+        );
+        v1::TrialState {
+            trial_id: "t".into(),
+            object: v1::ObjectConfig::O2 as i32,
+            phase: v1::TrialPhase::Explore as i32,
+            phase_remaining_s: 60.0,
+            target_pose: Some(convert::pose(&target)),
+            target_footprint_m: Some(v1::Vector3 { x: 0.155, y: 0.0825, z: 0.0 }),
+            prior_center_m: Some(v1::Vector3 { x: 0.45, y: -0.11, z: 0.0 }),
+            prior_radius_m: 0.12,
+            target_height_m: 0.055,
+            ..Default::default()
+        }
+    }
+
+    fn view<'a>(
+        t: f64,
+        hand: Isometry3<f64>,
+        forces: &'a v1::FingerForces,
+        trial: &'a v1::TrialState,
+    ) -> OperatorView<'a> {
+        OperatorView {
+            time_s: t,
+            robot_base: Isometry3::identity(),
+            arm_q_rad: [0.0; 6],
+            hand_q_rad: [0.0; 16],
+            hand_pose: hand,
+            fingertips_m: [Point3::origin(); 4],
+            finger_forces: forces,
+            mesh: None,
+            trial,
+        }
+    }
+
+    fn commanded(c: &OperatorCommands) -> Isometry3<f64> {
+        convert::to_isometry(c.arm.target_pose.as_ref().expect("pose")).expect("valid")
+    }
+
+    #[test]
+    fn the_command_waits_for_a_robot_that_does_not_follow_and_goes_on_when_it_does() {
+        let mut pilot = Autopilot::new(AutopilotConfig::default()).expect("pilot");
+        let (forces, trial) = (v1::FingerForces::default(), trial());
+        let start = Isometry3::from_parts(Translation3::new(0.3, 0.1, 0.35), UnitQuaternion::identity());
+        // The robot stays where it is for 3 s: the command gets at most the lead (and one
+        // step) ahead of it, however long the operator keeps moving.
+        let mut last = start;
+        for k in 0..1500 {
+            let c = pilot.step(&view(f64::from(k) * 0.002, start, &forces, &trial)).expect("step");
+            last = commanded(&c);
+            let lead = (last.translation.vector - start.translation.vector).norm();
+            assert!(lead <= 0.03 + 0.12 * 0.002 + 1e-9, "{lead}");
+        }
+        assert!(last.rotation.angle_to(&start.rotation) <= 0.25 + 0.8 * 0.002 + 1e-9);
+        // The robot catches up: the command moves on towards the search.
+        let c = pilot.step(&view(3.002, last, &forces, &trial)).expect("step");
+        assert!((commanded(&c).translation.vector - last.translation.vector).norm() > 1e-5);
+    }
+
+    #[test]
+    fn the_search_tucks_the_thumb_and_the_grasp_untucks_it() {
+        let mut pilot = Autopilot::new(AutopilotConfig::default()).expect("pilot");
+        let (forces, trial) = (v1::FingerForces::default(), trial());
+        let mut hand = Isometry3::from_parts(Translation3::new(0.3, 0.1, 0.35), UnitQuaternion::identity());
+        let mut thumb = [0.0; 4];
+        // A robot that follows exactly: after 2 s of the search the thumb is tucked.
+        for k in 0..1000 {
+            let c = pilot.step(&view(f64::from(k) * 0.002, hand, &forces, &trial)).expect("step");
+            hand = commanded(&c);
+            thumb.copy_from_slice(&c.hand.joint_targets_rad[12..16]);
+        }
+        assert_eq!(pilot.stage(), Stage::Searching);
+        assert!(thumb.iter().zip(THUMB_TUCKED).all(|(a, b)| (a - b).abs() < 1e-9), "{thumb:?}");
+        // Phase 2 begins after a touch: the probe's hover brings the thumb out again.
+        let touching = v1::FingerForces { in_contact: vec![false, true, false, false], ..Default::default() };
+        let refine = v1::TrialState { phase: v1::TrialPhase::Refine as i32, ..trial.clone() };
+        for k in 1000..5000 {
+            let c = pilot
+                .step(&view(f64::from(k) * 0.002, hand, if k < 1010 { &touching } else { &forces }, &refine))
+                .expect("step");
+            hand = commanded(&c);
+            thumb.copy_from_slice(&c.hand.joint_targets_rad[12..16]);
+            if thumb == crate::grasp::OPEN.1 {
+                return;
+            }
+        }
+        panic!("the thumb stayed tucked: {thumb:?}");
+    }
+}
