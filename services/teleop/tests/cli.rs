@@ -178,6 +178,8 @@ fn experiment_runs_a_schedule_into_a_trials_file() {
     assert!(result.status.success(), "{text}\n{}", String::from_utf8_lossy(&result.stderr));
     assert!(text.contains("1 trials written"), "{text}");
     assert!(text.contains("overall"), "{text}");
+    // Without the bar, one line per trial still.
+    assert!(text.lines().any(|l| l.contains("d1s1-O3-r1 placed:") || l.contains("d1s1-O3-r1 failed:")), "{text}");
     let rows = trial_rows(&out.join("trials.csv"));
     assert_eq!(rows.len(), 2, "{rows:?}");
     let seed_column = rows[0].split(',').position(|c| c == "seed").expect("a seed column");
@@ -190,6 +192,13 @@ fn experiment_runs_a_schedule_into_a_trials_file() {
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(err.contains("O4"), "the bad schedule is named: {err}");
     assert!(!dir.path().join("bad").join("trials.csv").exists(), "no file for a schedule that does not parse");
+    let bad = teleop().args(["experiment", "--operator", "psychic", "--out"]).arg(dir.path().join("bad")).output();
+    let err = String::from_utf8_lossy(&bad.as_ref().expect("run").stderr).into_owned();
+    assert!(!bad.expect("run").status.success());
+    assert!(
+        err.contains("psychic") && err.contains("blind") && err.contains("scripted"),
+        "the operators are named: {err}"
+    );
 }
 
 #[test]

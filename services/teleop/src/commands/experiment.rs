@@ -109,7 +109,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
                 done += 1;
                 ok += usize::from(r.success);
                 bar.inc(1);
-                bar.println(format!(
+                // A hidden bar (--no-progress, or no terminal) prints nothing of its own.
+                let say = |line: String| if bar.is_hidden() { println!("{line}") } else { bar.println(line) };
+                say(format!(
                     "  {} {}",
                     t.trial_id(),
                     if r.success {
