@@ -1,7 +1,8 @@
 //! The twin on its own thread, stepped in real time (or a multiple of it): the only place
 //! where the wall clock meets the simulation. It measures the achieved real-time factor and
 //! the step time, warns when the physics falls behind, and lets protocol emulators wait for
-//! the next physics step or controller cycle.
+//! the next physics step or controller cycle, or run their part of a controller cycle on
+//! this thread at the cycle's start ([`SharedTwin::on_cycle_start`]).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
@@ -42,11 +43,21 @@ pub struct RunnerStats {
     pub behind_events: u64,
 }
 
-#[derive(Debug)]
+/// Work run by the stepping thread at the start of every controller cycle; dropped once it
+/// returns `false`.
+pub type CycleHook = Box<dyn FnMut(&mut Twin) -> bool + Send>;
+
 struct Shared {
     twin: Mutex<Twin>,
     stepped: Condvar,
     stats: Mutex<RunnerStats>,
+    cycle_hooks: Mutex<Vec<CycleHook>>,
+}
+
+impl std::fmt::Debug for Shared {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Shared").field("twin", &self.twin).field("stats", &self.stats).finish_non_exhaustive()
+    }
 }
 
 /// A handle to a twin that another thread steps. Cloning is cheap.
@@ -68,6 +79,7 @@ impl SharedTwin {
                 twin: Mutex::new(twin),
                 stepped: Condvar::new(),
                 stats: Mutex::new(RunnerStats::default()),
+                cycle_hooks: Mutex::new(Vec::new()),
             }),
         }
     }
@@ -101,6 +113,26 @@ impl SharedTwin {
             .wait_timeout_while(guard, timeout, |t| t.cycle_index() <= after_cycle)
             .unwrap_or_else(PoisonError::into_inner);
         if result.timed_out() && guard.cycle_index() <= after_cycle { None } else { Some(guard.cycle_index()) }
+    }
+
+    /// Runs `hook` on the stepping thread, with the twin locked, right before every physics
+    /// step that starts a controller cycle: what the hook sets (e.g. the arm's targets) is what
+    /// that cycle's controller uses, on the twin's own clock, however the threads beside it
+    /// are scheduled. Keep it short (the physics waits) and never lock the twin in it (it
+    /// already has it). Dropped once it returns `false`.
+    pub fn on_cycle_start(&self, hook: CycleHook) {
+        relock(self.shared.cycle_hooks.lock()).push(hook);
+    }
+
+    /// One physics step, after the cycle hooks when it starts a cycle.
+    fn step(&self) -> (u64, f64) {
+        self.with(|t| {
+            if t.next_step_starts_cycle() {
+                relock(self.shared.cycle_hooks.lock()).retain_mut(|hook| hook(t));
+            }
+            t.step();
+            (t.step_index(), t.time_s())
+        })
     }
 
     #[must_use]
@@ -168,10 +200,7 @@ fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
     let mut behind: u64 = 0;
     while !stop.load(Ordering::Relaxed) {
         let t0 = Instant::now();
-        let (steps, sim_time) = twin.with(|t| {
-            t.step();
-            (t.step_index(), t.time_s())
-        });
+        let (steps, sim_time) = twin.step();
         twin.shared.stepped.notify_all();
         let busy = t0.elapsed();
         window_busy += busy;

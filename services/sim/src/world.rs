@@ -384,6 +384,13 @@ impl Twin {
         self.box_start
     }
 
+    /// Whether the next [`Self::step`] starts a controller cycle (the arm controller moves on
+    /// to its next setpoint there, from the targets it holds at that moment).
+    #[must_use]
+    pub fn next_step_starts_cycle(&self) -> bool {
+        self.step_index.is_multiple_of(self.steps_per_cycle as u64)
+    }
+
     /// Advances the world by `n` physics steps.
     pub fn step_n(&mut self, n: usize) {
         for _ in 0..n {
@@ -395,7 +402,7 @@ impl Twin {
     pub fn step(&mut self) {
         #[allow(clippy::cast_possible_truncation)]
         let in_cycle = (self.step_index % self.steps_per_cycle as u64) as usize;
-        if in_cycle == 0 {
+        if self.next_step_starts_cycle() {
             self.arm.cycle();
             self.cycle_index += 1;
         }

@@ -1,7 +1,9 @@
-//! The twin on its thread and on the bus: the runner steps it and wakes waiters once per
-//! physics step and controller cycle; the ground truth reaches a follower subscriber and is
-//! refused on the leader site. Loopback only, generous timeouts, no timing assertions.
+//! The twin on its thread and on the bus: the runner steps it, wakes waiters once per
+//! physics step and controller cycle and runs cycle hooks at the start of every cycle; the
+//! ground truth reaches a follower subscriber and is refused on the leader site. Loopback
+//! only, generous timeouts, no timing assertions.
 
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use teleop_bus::service::{Service, Shutdown};
@@ -29,6 +31,50 @@ fn the_runner_steps_the_twin_and_wakes_cycle_waiters() {
     let after = twin.with(|t| t.step_index());
     std::thread::sleep(Duration::from_millis(50));
     assert_eq!(twin.with(|t| t.step_index()), after, "stopped means stopped");
+}
+
+#[test]
+fn cycle_hooks_run_at_the_start_of_every_cycle_and_their_targets_move_the_arm_in_that_cycle() {
+    let twin = shared(ObjectConfig::O2);
+    let (steps_per_cycle, home) = twin.with(|t| {
+        let c = t.config();
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let n = (c.physics_hz / c.arm.cycle_hz).round() as u64;
+        (n, c.arm.home_rad)
+    });
+    let mut goal = home;
+    goal[0] += 0.05;
+    // (step index, cycle index, joint 0's setpoint) at each call.
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    {
+        let seen = seen.clone();
+        twin.on_cycle_start(Box::new(move |t| {
+            let mut s = seen.lock().expect("lock");
+            s.push((t.step_index(), t.cycle_index(), t.arm_controller().setpoint()[0]));
+            if t.cycle_index() == 3 {
+                t.set_arm_target(goal).expect("accepted");
+            }
+            s.len() < 40
+        }));
+    }
+    let runner = Runner::start(twin.clone(), RunnerConfig { speed: 4.0, ..RunnerConfig::default() }).expect("thread");
+    let mut cycle = 0;
+    while cycle < 45 {
+        cycle = twin.wait_cycle(cycle, Duration::from_secs(30)).expect("a controller cycle within 30 s");
+    }
+    runner.stop();
+    let seen = seen.lock().expect("lock").clone();
+    assert_eq!(seen.len(), 40, "dropped once it returned false");
+    for (k, (step, cycle, _)) in seen.iter().enumerate() {
+        // Before the step that starts cycle k, every cycle, whatever the threads around do.
+        assert_eq!((*step, *cycle), (k as u64 * steps_per_cycle, k as u64), "call {k}");
+    }
+    // The target set at the start of cycle 3 is followed from cycle 3 on (within the
+    // acceleration limit: a·dt² in the first cycle).
+    assert_eq!(seen[3].2, home[0]);
+    let first = seen[4].2 - home[0];
+    let a_dt2 = 15.0 / (125.0 * 125.0);
+    assert!((first - a_dt2).abs() < 1e-9, "moved {first} rad in cycle 3");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -1,10 +1,11 @@
-//! The controller cycle: once per cycle of the twin's controller (in simulated time) it
-//! tracks the safety state, starts programs received on the script port, runs one step of
-//! the control program (or of the controlled stop after it), and sends every started RTDE
+//! The controller cycle: once per cycle of the twin's controller (in simulated time, on the
+//! twin's stepping thread at the cycle's start) it tracks the safety state, starts programs
+//! received on the script port, runs one step of the control program (or of the controlled
+//! stop after it) and records the cycle's state; a thread beside it sends every started RTDE
 //! client its output data packages.
 
-use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::sync::{Arc, PoisonError};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
@@ -160,45 +161,77 @@ fn tcp_speed(prev: &Isometry3<f64>, now: &Isometry3<f64>, dt: f64) -> [f64; 6] {
     [v.x, v.y, v.z, w.x, w.y, w.z]
 }
 
-pub(crate) fn run(shared: &Arc<Shared>) {
-    let twin = shared.twin.clone();
-    let mut last = twin.with(|t| t.cycle_index());
+/// Cycles whose data packages may wait for the sending thread; older ones are dropped (as
+/// packages lost on the way).
+const OUTBOX_CYCLES: usize = 16;
+
+/// The controller's cycle, on the twin's stepping thread right before the physics step that
+/// starts it (a [`crate::runner::SharedTwin::on_cycle_start`] hook): safety state, programs,
+/// one program step whose targets the arm's controller follows from this cycle on, and the
+/// state the data packages report (at the cycle's start, stamped with its time). `false` once
+/// the controller stops.
+pub(crate) fn on_cycle_start(shared: &Shared, t: &mut Twin, execution_ms: &mut f64) -> bool {
+    if shared.stop.load(Ordering::SeqCst) {
+        return false;
+    }
+    let t0 = Instant::now();
     let dt = 1.0 / shared.config.series.cycle_hz();
-    let mut execution_ms = 0.0;
+    let snap = {
+        let mut guard = shared.state();
+        control_step(shared, t, &mut guard, dt);
+        snapshot(t, &mut guard, dt, *execution_ms)
+    };
+    {
+        let mut out = shared.outbox();
+        out.push_back((t.cycle_index() + 1, snap));
+        while out.len() > OUTBOX_CYCLES {
+            out.pop_front();
+        }
+    }
+    shared.outbox_filled.notify_all();
+    bump(&shared.stats.cycles);
+    *execution_ms = t0.elapsed().as_secs_f64() * 1e3;
+    true
+}
+
+/// Sends every started RTDE client the data packages of the cycles run since the last call.
+pub(crate) fn run(shared: &Arc<Shared>) {
     while !shared.stop.load(Ordering::SeqCst) {
-        let Some(cycle) = twin.wait_cycle(last, Duration::from_millis(100)) else {
-            continue;
+        let cycles: Vec<_> = {
+            let out = shared.outbox();
+            let (mut out, _) = shared
+                .outbox_filled
+                .wait_timeout_while(out, Duration::from_millis(100), |o| o.is_empty())
+                .unwrap_or_else(PoisonError::into_inner);
+            out.drain(..).collect()
         };
-        last = cycle;
-        let t0 = Instant::now();
-        let snap = twin.with(|t| {
-            let mut guard = shared.state();
-            control_step(shared, t, &mut guard, dt);
-            snapshot(t, &mut guard, dt, execution_ms)
-        });
-        bump(&shared.stats.cycles);
-        for conn in shared.rtde.snapshot() {
-            let mut st = conn.conn_state();
-            if !st.started {
+        for (cycle, snap) in &cycles {
+            send(shared, *cycle, snap);
+        }
+    }
+}
+
+fn send(shared: &Shared, cycle: u64, snap: &Snapshot) {
+    for conn in shared.rtde.snapshot() {
+        let mut st = conn.conn_state();
+        if !st.started {
+            continue;
+        }
+        let state = &mut *st;
+        state.out.clear();
+        for o in &mut state.outputs {
+            if !cycle.is_multiple_of(o.every_n_cycles) {
                 continue;
             }
-            let state = &mut *st;
-            state.out.clear();
-            for o in &mut state.outputs {
-                if cycle % o.every_n_cycles != 0 {
-                    continue;
-                }
-                o.values.clear();
-                o.values.extend(o.vars.iter().map(|v| v.value(&snap)));
-                if o.recipe.encode_package(&o.values, &mut state.out).is_ok() {
-                    bump(&shared.stats.rtde_output_packages);
-                }
-            }
-            if !state.out.is_empty() {
-                conn.send(&state.out);
+            o.values.clear();
+            o.values.extend(o.vars.iter().map(|v| v.value(snap)));
+            if o.recipe.encode_package(&o.values, &mut state.out).is_ok() {
+                bump(&shared.stats.rtde_output_packages);
             }
         }
-        execution_ms = t0.elapsed().as_secs_f64() * 1e3;
+        if !state.out.is_empty() {
+            conn.send(&state.out);
+        }
     }
 }
 

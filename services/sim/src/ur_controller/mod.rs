@@ -5,8 +5,11 @@
 //!
 //! What it owns: the controller's state that the physics does not model (robot mode, safety
 //! mode, the running program, the general-purpose registers), the control-program
-//! interpreter ([`program`]) and one thread per connection plus one cycle thread that runs
-//! once per controller cycle (125 Hz CB3, 500 Hz e-series), in the twin's simulated time.
+//! interpreter ([`program`]) and one thread per connection. The controller's cycle (125 Hz
+//! CB3, 500 Hz e-series, in the twin's simulated time) runs on the twin's stepping thread at
+//! the start of each cycle, as a real controller's does: it reads the latest inputs, runs one
+//! step of the program, and the arm's servo moves on from the targets set there in the same
+//! cycle; a separate thread sends each cycle's data packages.
 //!
 //! What it must never do: let bytes from a client panic a thread or reach the arm unchecked
 //! (every package is decoded by `teleop-rtde` and every target goes through
@@ -30,9 +33,10 @@ mod rtde_server;
 mod script_server;
 pub mod service;
 
+use std::collections::VecDeque;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, TcpListener};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 
 use serde::{Deserialize, Serialize};
@@ -160,8 +164,8 @@ pub(crate) fn bump(a: &AtomicU64) {
     a.fetch_add(1, Ordering::Relaxed);
 }
 
-/// The controller's own state, shared by the servers and the cycle thread. Lock order:
-/// the twin first, then this.
+/// The controller's own state, shared by the servers and the controller's cycle (on the twin's
+/// stepping thread). Lock order: the twin first, then this, then the outbox.
 #[derive(Debug)]
 pub(crate) struct ControllerState {
     pub robot_mode: i32,
@@ -179,7 +183,7 @@ pub(crate) struct ControllerState {
     pub stopping: Option<program::Motion>,
     /// Twin time of the last cycle and the previous measured state (for derivatives).
     pub previous: Option<cycle::Previous>,
-    /// Requests from the dashboard, carried out by the cycle thread.
+    /// Requests from the dashboard, carried out by the controller's cycle.
     pub stop_requested: bool,
     /// Text messages for RTDE clients (the controller's log).
     pub messages: Vec<String>,
@@ -208,11 +212,21 @@ pub(crate) struct Shared {
     pub rtde: rtde_server::Connections,
     /// Bumped when the RTDE port is closed: connection threads of an older epoch end.
     pub rtde_epoch: AtomicU64,
+    /// What the cycles measured (cycle index, state), from the stepping thread to the one that
+    /// sends the data packages.
+    pub outbox: Mutex<VecDeque<(u64, cycle::Snapshot)>>,
+    /// Notified when a cycle put its state in the outbox (the sender never waits on the twin's
+    /// lock, which the stepping thread holds most of the time when the physics runs behind).
+    pub outbox_filled: Condvar,
 }
 
 impl Shared {
     pub(crate) fn state(&self) -> MutexGuard<'_, ControllerState> {
         self.state.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    pub(crate) fn outbox(&self) -> MutexGuard<'_, VecDeque<(u64, cycle::Snapshot)>> {
+        self.outbox.lock().unwrap_or_else(PoisonError::into_inner)
     }
 }
 
@@ -308,6 +322,8 @@ impl UrController {
             stop: AtomicBool::new(false),
             rtde: rtde_server::Connections::default(),
             rtde_epoch: AtomicU64::new(0),
+            outbox: Mutex::new(VecDeque::new()),
+            outbox_filled: Condvar::new(),
         });
         let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
             std::thread::Builder::new().name(name.into()).spawn(f).map_err(UrControllerError::Spawn)
@@ -329,6 +345,14 @@ impl UrController {
             let s = shared.clone();
             Some(spawn("ur-rtde", Box::new(move || rtde_server::accept(&s, &rtde, 0)))?)
         };
+        {
+            // Last, once nothing can fail: the controller's cycle itself runs on the twin's
+            // stepping thread, at the start of each cycle, so no cycle is skipped or run late
+            // however this process is scheduled.
+            let s = shared.clone();
+            let mut execution_ms = 0.0;
+            shared.twin.on_cycle_start(Box::new(move |t| cycle::on_cycle_start(&s, t, &mut execution_ms)));
+        }
         Ok(Self { shared, rtde_addr, script_addr, dashboard_addr, threads, rtde_acceptor })
     }
 

@@ -1,6 +1,6 @@
 //! The RTDE server: one thread per client connection decoding its packages, answering
 //! setup requests and applying input data to the registers. Output data is written by the
-//! cycle thread through the same connection objects.
+//! sending thread (each controller cycle's state) through the same connection objects.
 
 use std::io::{ErrorKind, Read, Write};
 use std::net::{Shutdown as NetShutdown, TcpListener, TcpStream};
