@@ -4,7 +4,7 @@
 //! the next physics step or controller cycle, or run their part of a controller cycle on
 //! this thread at the cycle's start ([`SharedTwin::on_cycle_start`]).
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -52,6 +52,8 @@ struct Shared {
     stepped: Condvar,
     stats: Mutex<RunnerStats>,
     cycle_hooks: Mutex<Vec<CycleHook>>,
+    /// Threads waiting in [`SharedTwin::with`] for the twin's lock.
+    waiting: AtomicUsize,
 }
 
 impl std::fmt::Debug for Shared {
@@ -80,14 +82,28 @@ impl SharedTwin {
                 stepped: Condvar::new(),
                 stats: Mutex::new(RunnerStats::default()),
                 cycle_hooks: Mutex::new(Vec::new()),
+                waiting: AtomicUsize::new(0),
             }),
         }
     }
 
     /// Runs `f` with the twin locked (keep it short: the physics waits).
     pub fn with<R>(&self, f: impl FnOnce(&mut Twin) -> R) -> R {
+        self.shared.waiting.fetch_add(1, Ordering::SeqCst);
         let mut guard = relock(self.shared.twin.lock());
+        self.shared.waiting.fetch_sub(1, Ordering::SeqCst);
         f(&mut guard)
+    }
+
+    /// Before the stepping thread takes the twin again: a thread waiting for it in
+    /// [`Self::with`] gets it first (for at most `limit`). A physics running behind real time
+    /// steps back to back, and the lock, free only for an instant between two steps, would
+    /// otherwise go back to the stepping thread again and again while others starve.
+    fn give_way(&self, limit: Duration) {
+        let t0 = Instant::now();
+        while self.shared.waiting.load(Ordering::SeqCst) > 0 && t0.elapsed() < limit {
+            std::thread::yield_now();
+        }
     }
 
     /// Waits until the twin has stepped past `after_step`; returns the new step index, or
@@ -185,6 +201,9 @@ impl Drop for Runner {
     }
 }
 
+/// Longest the stepping thread waits for the threads waiting for the twin before a step.
+const GIVE_WAY: Duration = Duration::from_millis(2);
+
 fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
     let dt = twin.with(|t| t.dt_s());
     let speed = if config.speed.is_finite() && config.speed > 0.0 { config.speed } else { 1.0 };
@@ -199,6 +218,7 @@ fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
     let mut window_max = Duration::ZERO;
     let mut behind: u64 = 0;
     while !stop.load(Ordering::Relaxed) {
+        twin.give_way(GIVE_WAY);
         let t0 = Instant::now();
         let (steps, sim_time) = twin.step();
         twin.shared.stepped.notify_all();
