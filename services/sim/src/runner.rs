@@ -49,6 +49,10 @@ pub type CycleHook = Box<dyn FnMut(&mut Twin) -> bool + Send>;
 
 struct Shared {
     twin: Mutex<Twin>,
+    /// The step and cycle indices after the newest step of the stepping thread, with its own
+    /// lock: waiting for a step never contends for the twin's lock with the stepping thread
+    /// (woken on the twin's lock, a waiter lost it to the next step again and again).
+    progress: Mutex<(u64, u64)>,
     stepped: Condvar,
     stats: Mutex<RunnerStats>,
     cycle_hooks: Mutex<Vec<CycleHook>>,
@@ -76,9 +80,11 @@ fn relock<'a, T>(r: Result<MutexGuard<'a, T>, PoisonError<MutexGuard<'a, T>>>) -
 impl SharedTwin {
     #[must_use]
     pub fn new(twin: Twin) -> Self {
+        let progress = (twin.step_index(), twin.cycle_index());
         Self {
             shared: Arc::new(Shared {
                 twin: Mutex::new(twin),
+                progress: Mutex::new(progress),
                 stepped: Condvar::new(),
                 stats: Mutex::new(RunnerStats::default()),
                 cycle_hooks: Mutex::new(Vec::new()),
@@ -110,25 +116,25 @@ impl SharedTwin {
     /// `None` on timeout.
     #[must_use]
     pub fn wait_step(&self, after_step: u64, timeout: Duration) -> Option<u64> {
-        let guard = relock(self.shared.twin.lock());
+        let guard = relock(self.shared.progress.lock());
         let (guard, result) = self
             .shared
             .stepped
-            .wait_timeout_while(guard, timeout, |t| t.step_index() <= after_step)
+            .wait_timeout_while(guard, timeout, |p| p.0 <= after_step)
             .unwrap_or_else(PoisonError::into_inner);
-        if result.timed_out() && guard.step_index() <= after_step { None } else { Some(guard.step_index()) }
+        if result.timed_out() && guard.0 <= after_step { None } else { Some(guard.0) }
     }
 
     /// Waits for the next controller cycle after `after_cycle`; returns its index.
     #[must_use]
     pub fn wait_cycle(&self, after_cycle: u64, timeout: Duration) -> Option<u64> {
-        let guard = relock(self.shared.twin.lock());
+        let guard = relock(self.shared.progress.lock());
         let (guard, result) = self
             .shared
             .stepped
-            .wait_timeout_while(guard, timeout, |t| t.cycle_index() <= after_cycle)
+            .wait_timeout_while(guard, timeout, |p| p.1 <= after_cycle)
             .unwrap_or_else(PoisonError::into_inner);
-        if result.timed_out() && guard.cycle_index() <= after_cycle { None } else { Some(guard.cycle_index()) }
+        if result.timed_out() && guard.1 <= after_cycle { None } else { Some(guard.1) }
     }
 
     /// Runs `hook` on the stepping thread, with the twin locked, right before every physics
@@ -140,15 +146,19 @@ impl SharedTwin {
         relock(self.shared.cycle_hooks.lock()).push(hook);
     }
 
-    /// One physics step, after the cycle hooks when it starts a cycle.
+    /// One physics step, after the cycle hooks when it starts a cycle; then the waiters for
+    /// a step are told.
     fn step(&self) -> (u64, f64) {
-        self.with(|t| {
+        let (step, cycle, time_s) = self.with(|t| {
             if t.next_step_starts_cycle() {
                 relock(self.shared.cycle_hooks.lock()).retain_mut(|hook| hook(t));
             }
             t.step();
-            (t.step_index(), t.time_s())
-        })
+            (t.step_index(), t.cycle_index(), t.time_s())
+        });
+        *relock(self.shared.progress.lock()) = (step, cycle);
+        self.shared.stepped.notify_all();
+        (step, time_s)
     }
 
     #[must_use]
@@ -221,7 +231,6 @@ fn step_loop(twin: &SharedTwin, config: &RunnerConfig, stop: &AtomicBool) {
         twin.give_way(GIVE_WAY);
         let t0 = Instant::now();
         let (steps, sim_time) = twin.step();
-        twin.shared.stepped.notify_all();
         let busy = t0.elapsed();
         window_busy += busy;
         window_max = window_max.max(busy);
