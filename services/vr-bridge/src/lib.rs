@@ -186,8 +186,9 @@ impl VrBridge {
         }
         let addresses = Addresses { http: http_addr, https: https_addr };
         info!(page = %addresses.page_url(), https = ?https_addr, controller_input = cfg.controller.enabled, "vr bridge listening");
-        self.addresses.send_replace(Some(addresses));
+        // The hub first: whoever waited for the addresses finds the hub there too.
         self.hub.send_replace(Some(Arc::clone(&hub)));
+        self.addresses.send_replace(Some(addresses));
 
         let _presence = bus.declare_presence(SERVICE).await?;
         let mut health = HealthReporter::new(&bus, SERVICE).await?;
