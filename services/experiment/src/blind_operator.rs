@@ -132,8 +132,7 @@ impl BlindOperator {
         for (t, n) in tips.iter_mut().zip(names::FINGERTIPS) {
             *t = model.frame(n).map_err(kin)?;
         }
-        let detector = ContactDetector::new(ContactDetectorConfig::default())
-            .map_err(|reason| ExperimentError::Invalid { what: "contact detector", reason })?;
+        let detector = Self::detector()?;
         let gp_config = GpEstimatorConfig::default();
         let gp = Self::estimator(&gp_config, None)?;
         Ok(Self {
@@ -165,6 +164,12 @@ impl BlindOperator {
             last_ik_error: None,
             joint_goal: None,
         })
+    }
+
+    /// The contact detector of the follower site, as configured by default.
+    fn detector() -> Result<ContactDetector, ExperimentError> {
+        ContactDetector::new(ContactDetectorConfig::default())
+            .map_err(|reason| ExperimentError::Invalid { what: "contact detector", reason })
     }
 
     fn estimator(cfg: &GpEstimatorConfig, prior: Option<SpherePrior>) -> Result<ShapeEstimator, ExperimentError> {
@@ -331,8 +336,7 @@ impl TwinOperator for BlindOperator {
         self.processor.recapture();
         // A fresh detector, not a reset one: the twin's clock starts again at every trial, and
         // a reset keeps the state histories, which would refuse the earlier stamps.
-        self.detector = ContactDetector::new(ContactDetectorConfig::default())
-            .map_err(|reason| ExperimentError::Invalid { what: "contact detector", reason })?;
+        self.detector = Self::detector()?;
         let prior =
             state.prior_center_m.as_ref().and_then(|c| SpherePrior::new([c.x, c.y, c.z], state.prior_radius_m).ok());
         self.gp = Self::estimator(&self.gp_config, prior)?;
