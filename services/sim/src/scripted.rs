@@ -220,8 +220,15 @@ impl GraspScript {
             let q = chain
                 .inverse(target, seed)
                 .ok_or_else(|| SimError::Command(format!("no arm solution for the palm at {target}")))?;
+            // The solver works on angles modulo a turn: take each joint's turn nearest its seed,
+            // so that the joint-space moves between waypoints do not sweep a wrist through a full
+            // turn (or past the UR5's ±2π limits, where the controller would stop it and tilt the
+            // hand: what seeds 2 and 3 of O2 did before).
             let mut out = [0.0; ARM_DOF];
-            out.copy_from_slice(&q[..ARM_DOF]);
+            for (i, o) in out.iter_mut().enumerate() {
+                let s = seed.get(i).copied().unwrap_or(0.0);
+                *o = s + (q[i] - s + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            }
             Ok(out)
         };
         // The arm configuration with the most clearance above the table: the wrist above the
@@ -372,6 +379,27 @@ mod tests {
                 assert!(diff.abs() < 1e-9, "{object} {yaw_deg}°: yaw {}", e.yaw_rad.to_degrees());
                 assert!(e.yaw_rad > -0.5 * std::f64::consts::PI && e.yaw_rad <= 0.5 * std::f64::consts::PI);
                 assert!((e.centre_m - pose.translation.vector).norm() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn the_waypoints_stay_within_the_joint_limits_and_no_joint_turns_a_half_turn_between_them() {
+        // The arm solver answers modulo a turn; a wrist taken a turn away (seed 13 of O1, seeds
+        // 2 and 3 of O2 before) swept through a full turn on the way and stopped at the UR5's
+        // ±2π limit with the hand tilted, so the fingers landed on the box.
+        for object in ObjectConfig::ALL {
+            for seed in 0..24 {
+                let twin = Twin::new(crate::TwinConfig { object, seed, ..crate::TwinConfig::default() }).expect("twin");
+                let w = GraspScript::new(&twin).expect("plan").waypoints();
+                for q in &w {
+                    assert!(q.iter().all(|a| a.abs() <= std::f64::consts::TAU), "{object} seed {seed}: {q:?}");
+                }
+                for pair in w.windows(2) {
+                    for (a, b) in pair[0].iter().zip(&pair[1]) {
+                        assert!((a - b).abs() < std::f64::consts::PI, "{object} seed {seed}: {pair:?}");
+                    }
+                }
             }
         }
     }
