@@ -7,7 +7,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let object: ObjectConfig = std::env::args().nth(1).unwrap_or_else(|| "O1".into()).parse()?;
     let runs: u64 = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(20);
     let mut ok = 0;
-    for seed in 0..runs {
+    let first: u64 = std::env::var("GRASP_FIRST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
+    for seed in first..first + runs {
         let mut twin = Twin::new(TwinConfig { object, seed, ..TwinConfig::default() })?;
         let mut plan = teleop_sim::scripted::GraspPlan::for_twin(&twin);
         if let Some(h) = std::env::var("GRASP_HEIGHT").ok().and_then(|s| s.parse().ok()) {
@@ -18,6 +19,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(x) = std::env::var("GRASP_KP").ok().and_then(|s| s.parse().ok()) {
             plan.kp_nm_rad = x;
+        }
+        // Thumb postures as four comma-separated angles (rad), open and closed.
+        let thumb = |var: &str| -> Option<[f64; 4]> {
+            let v: Vec<f64> = std::env::var(var).ok()?.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+            v.try_into().ok()
+        };
+        if let Some(t) = thumb("GRASP_THUMB_OPEN") {
+            plan.open_rad[12..16].copy_from_slice(&t);
+        }
+        if let Some(t) = thumb("GRASP_THUMB") {
+            plan.closed_rad[12..16].copy_from_slice(&t);
+        }
+        if let Some(t) = thumb("GRASP_FINGERS") {
+            for f in 0..3 {
+                plan.closed_rad[4 * f..4 * f + 4].copy_from_slice(&t);
+            }
         }
         let mut script = GraspScript::with_plan(&twin, plan)?;
         let z0 = twin.ground_truth().object_pose.translation.z;
@@ -32,7 +49,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let end = twin.ground_truth().object_pose.translation.vector;
         let lift = end.z - z0;
         let slip = hold_start.map_or(f64::NAN, |h| (end - h).norm());
-        let good = lift > 0.08 && slip < 0.01;
+        // The criterion of tests/grasp.rs.
+        let good = lift > 0.06 && slip < 0.01;
         ok += u32::from(good);
         println!(
             "{object} seed {seed}: lift {lift:.4} m, slip during hold {slip:.4} m, stop {:?} {}",

@@ -7,7 +7,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let object: ObjectConfig = std::env::args().nth(1).unwrap_or_else(|| "O1".into()).parse()?;
     let seed: u64 = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     let mut twin = Twin::new(TwinConfig { object, seed, ..TwinConfig::default() })?;
-    let mut script = GraspScript::new(&twin)?;
+    let mut plan = teleop_sim::scripted::GraspPlan::for_twin(&twin);
+    // Thumb postures as four comma-separated angles (rad), open and closed.
+    let thumb = |var: &str| -> Option<[f64; 4]> {
+        let v: Vec<f64> = std::env::var(var).ok()?.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+        v.try_into().ok()
+    };
+    if let Some(t) = thumb("GRASP_THUMB_OPEN") {
+        plan.open_rad[12..16].copy_from_slice(&t);
+    }
+    if let Some(t) = thumb("GRASP_THUMB") {
+        plan.closed_rad[12..16].copy_from_slice(&t);
+    }
+    if let Some(t) = thumb("GRASP_FINGERS") {
+        for f in 0..3 {
+            plan.closed_rad[4 * f..4 * f + 4].copy_from_slice(&t);
+        }
+    }
+    if let Some(h) = std::env::var("GRASP_HEIGHT").ok().and_then(|s| s.parse().ok()) {
+        plan.palm_offset_m.z = h;
+    }
+    let mut script = GraspScript::with_plan(&twin, plan)?;
     let z0 = twin.ground_truth().object_pose.translation.z;
     let mut last = Phase::Approach;
     let mut k = 0u64;

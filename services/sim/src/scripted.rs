@@ -138,15 +138,30 @@ impl GraspPlan {
         );
         let palm_rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
         let half = target.half_extent_m;
-        let height = if half.x > 0.035 { 0.076 } else { 0.07 };
+        let wide = half.x > 0.035;
+        let height = if wide { 0.076 } else { 0.07 };
+        // Closing across a wide box (O2's 8.25 cm, only 5.5 cm tall behind 2 cm edge walls),
+        // the thumb's default sweep comes in low and rising, under the box's near edge, and
+        // the three fingers at full flexion outpush it: the box slid into the near wall and
+        // tilted up on it. There the thumb gets its own pre-shape, found by position IK on
+        // its chain (services/sim/examples/hand_reach.rs): open with its tip 2.4 cm off the
+        // near face, 1 cm above the box's centre (clear of the wall), closing along a nearly
+        // straight horizontal line across the face opposite the middle finger to 2 cm inside
+        // it; and the fingers close to 0.9 rad per joint instead of 1.3, so that their push
+        // about matches what the thumb's joints hold at the torque clamp.
+        let (thumb_open, thumb_closed, finger_closed) = if wide {
+            ([1.120, 1.163, 0.517, 1.302], [1.396, 0.481, 0.991, 0.086], [0.0, 0.9, 0.9, 0.9])
+        } else {
+            ([1.0, 0.2, 0.0, 0.0], [1.3, 0.9, 1.0, 1.0], [0.0, 1.3, 1.3, 1.3])
+        };
         GraspPlan {
             target,
             palm_rotation,
             palm_offset_m: Vector3::new(-0.02, 0.0, height),
             approach_height_m: 0.08,
             lift_m: 0.10,
-            open_rad: posture([0.0, 0.0, 0.0, 0.0], [1.0, 0.2, 0.0, 0.0]),
-            closed_rad: posture([0.0, 1.3, 1.3, 1.3], [1.3, 0.9, 1.0, 1.0]),
+            open_rad: posture([0.0, 0.0, 0.0, 0.0], thumb_open),
+            closed_rad: posture(finger_closed, thumb_closed),
             kp_nm_rad: 1.5,
             kd_nm_s_rad: 0.04,
             max_torque_nm: 0.6,
