@@ -26,16 +26,37 @@ pub const OPEN: ([f64; 4], [f64; 4]) = ([0.0, 0.0, 0.0, 0.0], [1.0, 0.2, 0.0, 0.
 /// The closed grasp the PD pulls towards (the box stops the fingers well before it).
 pub const CLOSED: ([f64; 4], [f64; 4]) = ([0.0, 1.3, 1.3, 1.3], [1.3, 0.9, 1.0, 1.0]);
 
+/// Across the wide O2 box (8.25 cm, 5.5 cm tall behind the base's 2 cm edge walls) the default
+/// thumb sweeps in low and rising, under the box's near edge, and the fully flexing fingers
+/// outpush it, so the box slides into the near wall and tilts up on it. There the thumb opens
+/// 2.4 cm off the near face, 1 cm above the box's centre (clear of the wall), and closes
+/// along a nearly horizontal line opposite the middle finger, and the fingers close to 0.9 rad
+/// per joint so their push about matches what the thumb holds at the torque clamp. The same
+/// pre-shape as the twin's scripted grasp (`teleop_sim::scripted`), which holds O2 with it.
+pub const WIDE_OPEN: ([f64; 4], [f64; 4]) = ([0.0, 0.0, 0.0, 0.0], [1.120, 1.163, 0.517, 1.302]);
+pub const WIDE_CLOSED: ([f64; 4], [f64; 4]) = ([0.0, 0.9, 0.9, 0.9], [1.396, 0.481, 0.991, 0.086]);
+
+/// The open and closed postures of the top grasp of configuration `object` (the operator is
+/// told the configuration, as the paper's operator was).
+#[must_use]
+pub fn grasp_postures(object: v1::ObjectConfig) -> (([f64; 4], [f64; 4]), ([f64; 4], [f64; 4])) {
+    match object {
+        v1::ObjectConfig::O2 => (WIDE_OPEN, WIDE_CLOSED),
+        _ => (OPEN, CLOSED),
+    }
+}
+
 /// The thumb laid beside the palm, its tip bent in (joint 0 at its lower limit): for the
 /// search with the flat open hand. Opposed (as in [`OPEN`]) the thumb hangs about 10 cm
 /// below the fingertips of a palm-down hand, so a descent onto a low box would put it on the
 /// table first; tucked it stays within 2 cm of the fingertips' height, beside the hand.
 pub const THUMB_TUCKED: [f64; 4] = [0.263, 0.0, 0.5, 0.5];
 
-/// Finger joint targets for a closure between 0 (open) and 1 (closed).
+/// Finger joint targets for a closure between 0 (open) and 1 (closed) of `object`'s grasp.
 #[must_use]
-pub fn closure_posture(c: f64) -> [f64; 16] {
-    let (o, k) = (posture(OPEN.0, OPEN.1), posture(CLOSED.0, CLOSED.1));
+pub fn closure_posture(object: v1::ObjectConfig, c: f64) -> [f64; 16] {
+    let (open, closed) = grasp_postures(object);
+    let (o, k) = (posture(open.0, open.1), posture(closed.0, closed.1));
     let c = c.clamp(0.0, 1.0);
     std::array::from_fn(|i| o[i] + c * (k[i] - o[i]))
 }
@@ -43,8 +64,8 @@ pub fn closure_posture(c: f64) -> [f64; 16] {
 /// [`closure_posture`] with the thumb moved towards [`THUMB_TUCKED`] by `tuck` (0: as the
 /// closure has it, 1: tucked).
 #[must_use]
-pub fn hand_posture(closure: f64, tuck: f64) -> [f64; 16] {
-    let mut q = closure_posture(closure);
+pub fn hand_posture(object: v1::ObjectConfig, closure: f64, tuck: f64) -> [f64; 16] {
+    let mut q = closure_posture(object, closure);
     let t = tuck.clamp(0.0, 1.0);
     for (v, tucked) in q[12..16].iter_mut().zip(THUMB_TUCKED) {
         *v += t * (tucked - *v);
@@ -87,7 +108,8 @@ impl HandGeometry {
     pub fn from_model(model: &Model) -> Result<Self, AutopilotError> {
         let err = |e: &dyn std::fmt::Display| AutopilotError::Model(e.to_string());
         let mut q = model.reference_configuration();
-        let open = closure_posture(0.0);
+        // The fingers open the same way for every configuration.
+        let open = closure_posture(v1::ObjectConfig::O1, 0.0);
         for (n, v) in names::HAND_JOINTS.iter().zip(open) {
             q[model.dof_index(n).map_err(|e| err(&e))?] = v;
         }
@@ -189,20 +211,30 @@ mod tests {
                 palm.inverse_transform_point(&Point3::from(p)).x
             })
         };
-        let opposed = tips(hand_posture(0.0, 0.0));
-        let tucked = tips(hand_posture(0.0, 1.0));
+        let o1 = v1::ObjectConfig::O1;
+        let opposed = tips(hand_posture(o1, 0.0, 0.0));
+        let tucked = tips(hand_posture(o1, 0.0, 1.0));
         assert!(opposed[3] - opposed[1] > 0.08, "opposed thumb hangs below: {opposed:?}");
         assert!((tucked[3] - tucked[1]).abs() < 0.025, "tucked thumb near the tips' height: {tucked:?}");
         assert_eq!(&tucked[..3], &opposed[..3], "the fingers do not move");
-        assert_eq!(hand_posture(0.7, 0.0), closure_posture(0.7));
+        assert_eq!(hand_posture(o1, 0.7, 0.0), closure_posture(o1, 0.7));
+        let wide = tips(hand_posture(v1::ObjectConfig::O2, 0.0, 1.0));
+        assert!((wide[3] - tucked[3]).abs() < 1e-12, "tucked is tucked whatever the grasp: {wide:?}");
     }
 
     #[test]
     fn closures_interpolate_between_open_and_closed() {
-        assert_eq!(closure_posture(0.0), posture(OPEN.0, OPEN.1));
+        let o1 = v1::ObjectConfig::O1;
+        assert_eq!(closure_posture(o1, 0.0), posture(OPEN.0, OPEN.1));
         let closed = posture(CLOSED.0, CLOSED.1);
-        assert!(closure_posture(2.0).iter().zip(&closed).all(|(a, b)| (a - b).abs() < 1e-12));
-        let half = closure_posture(0.5);
+        assert!(closure_posture(o1, 2.0).iter().zip(&closed).all(|(a, b)| (a - b).abs() < 1e-12));
+        let half = closure_posture(o1, 0.5);
         assert!((half[1] - 0.65).abs() < 1e-12 && (half[12] - 1.15).abs() < 1e-12);
+        // O2 closes with its own thumb and lighter fingers; O3 as O1.
+        let o2 = v1::ObjectConfig::O2;
+        assert_eq!(closure_posture(o2, 0.0), posture(WIDE_OPEN.0, WIDE_OPEN.1));
+        let wide_closed = posture(WIDE_CLOSED.0, WIDE_CLOSED.1);
+        assert!(closure_posture(o2, 1.0).iter().zip(&wide_closed).all(|(a, b)| (a - b).abs() < 1e-12));
+        assert!(closure_posture(v1::ObjectConfig::O3, 1.0).iter().zip(&closed).all(|(a, b)| (a - b).abs() < 1e-12));
     }
 }

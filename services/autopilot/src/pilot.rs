@@ -496,7 +496,7 @@ impl Autopilot {
             hand: v1::HandCommand {
                 header: None,
                 glove_angles_rad: Vec::new(),
-                joint_targets_rad: hand_posture(mover.closure, mover.tuck).to_vec(),
+                joint_targets_rad: hand_posture(Self::object(view), mover.closure, mover.tuck).to_vec(),
                 enable: true,
                 hold: false,
                 energy_j: Vec::new(),
@@ -622,7 +622,8 @@ mod tests {
                 .expect("step");
             hand = commanded(&c);
             thumb.copy_from_slice(&c.hand.joint_targets_rad[12..16]);
-            if thumb == crate::grasp::OPEN.1 {
+            // The trial is O2's: its own open thumb.
+            if thumb == crate::grasp::WIDE_OPEN.1 {
                 return;
             }
         }
