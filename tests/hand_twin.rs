@@ -336,7 +336,6 @@ fn box_surface_distance(gt: &teleop_sim::GroundTruth, p: &Vector3<f64>) -> f64 {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
-#[ignore = "under the load of the whole file in parallel, some runs put contacts 7-17 mm off before the twin and the Allegro driver stamped data at the source; since then every contact of 4 such runs was within 1.8 mm, but the scripted grasp still fails about 1 run in 8 (a miss, or one fingertip pressing at the check): run with --ignored"]
 async fn finger_commands_close_the_hand_on_the_box_and_contacts_reach_the_gp() {
     let rig = Rig::new("127.0.0.101", |_, _| {}).await;
     let contacts =
