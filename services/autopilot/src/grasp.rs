@@ -21,10 +21,13 @@ pub fn posture(finger: [f64; 4], thumb: [f64; 4]) -> [f64; 16] {
     q
 }
 
+/// A hand posture as the angles of one finger (all three alike) and of the thumb, rad.
+pub type FingersAndThumb = ([f64; 4], [f64; 4]);
+
 /// The open hand: fingers straight, thumb opposed and out of the way.
-pub const OPEN: ([f64; 4], [f64; 4]) = ([0.0, 0.0, 0.0, 0.0], [1.0, 0.2, 0.0, 0.0]);
+pub const OPEN: FingersAndThumb = ([0.0, 0.0, 0.0, 0.0], [1.0, 0.2, 0.0, 0.0]);
 /// The closed grasp the PD pulls towards (the box stops the fingers well before it).
-pub const CLOSED: ([f64; 4], [f64; 4]) = ([0.0, 1.3, 1.3, 1.3], [1.3, 0.9, 1.0, 1.0]);
+pub const CLOSED: FingersAndThumb = ([0.0, 1.3, 1.3, 1.3], [1.3, 0.9, 1.0, 1.0]);
 
 /// Across the wide O2 box (8.25 cm, 5.5 cm tall behind the base's 2 cm edge walls) the default
 /// thumb sweeps in low and rising, under the box's near edge, and the fully flexing fingers
@@ -33,13 +36,13 @@ pub const CLOSED: ([f64; 4], [f64; 4]) = ([0.0, 1.3, 1.3, 1.3], [1.3, 0.9, 1.0, 
 /// along a nearly horizontal line opposite the middle finger, and the fingers close to 0.9 rad
 /// per joint so their push about matches what the thumb holds at the torque clamp. The same
 /// pre-shape as the twin's scripted grasp (`teleop_sim::scripted`), which holds O2 with it.
-pub const WIDE_OPEN: ([f64; 4], [f64; 4]) = ([0.0, 0.0, 0.0, 0.0], [1.120, 1.163, 0.517, 1.302]);
-pub const WIDE_CLOSED: ([f64; 4], [f64; 4]) = ([0.0, 0.9, 0.9, 0.9], [1.396, 0.481, 0.991, 0.086]);
+pub const WIDE_OPEN: FingersAndThumb = ([0.0, 0.0, 0.0, 0.0], [1.120, 1.163, 0.517, 1.302]);
+pub const WIDE_CLOSED: FingersAndThumb = ([0.0, 0.9, 0.9, 0.9], [1.396, 0.481, 0.991, 0.086]);
 
 /// The open and closed postures of the top grasp of configuration `object` (the operator is
 /// told the configuration, as the paper's operator was).
 #[must_use]
-pub fn grasp_postures(object: v1::ObjectConfig) -> (([f64; 4], [f64; 4]), ([f64; 4], [f64; 4])) {
+pub fn grasp_postures(object: v1::ObjectConfig) -> (FingersAndThumb, FingersAndThumb) {
     match object {
         v1::ObjectConfig::O2 => (WIDE_OPEN, WIDE_CLOSED),
         _ => (OPEN, CLOSED),

@@ -64,6 +64,8 @@ pub struct BlindOperator {
     tcp: LinkId,
     tips: [LinkId; 4],
     ik: ArmIk,
+    /// The seed of the IK's restarts, drawn again from it at every trial.
+    ik_seed: u64,
     ik_ready: bool,
     processor: Processor,
     detector: ContactDetector,
@@ -117,6 +119,7 @@ impl BlindOperator {
         let collision = Arc::new(CollisionModel::new(&model));
         // The arm control service's IK: its joint-step gate of 0.1 rad.
         let ik_cfg = IkConfig { max_joint_step_rad: 0.1, ..IkConfig::default() };
+        let ik_seed = ik_cfg.seed;
         let mut ik = ArmIk::new(model.clone(), collision, ik_cfg).map_err(kin)?;
         ik.set_frozen_joints(&model.reference_configuration()).map_err(kin)?;
         let mut arm_dofs = [0; ARM_DOF];
@@ -145,6 +148,7 @@ impl BlindOperator {
             tcp,
             tips,
             ik,
+            ik_seed,
             ik_ready: false,
             processor: Processor::new(ProcessingConfig::default()),
             detector,
@@ -347,6 +351,10 @@ impl TwinOperator for BlindOperator {
         self.last_sample = u64::MAX;
         self.hand_target = twin.hand_state().q_rad;
         self.ik_ready = false;
+        // Every trial draws the same restarts of the IK's cold solves: after an O1 trial the
+        // O2 trial of the same seed took another branch for its first joint-space move than
+        // when run alone (and swept the hand into the box instead of over it).
+        self.ik.reseed(self.ik_seed);
         self.last_estimate_offered = false;
         self.counters = HarnessCounters::default();
         self.first_ik_error = None;

@@ -1,5 +1,8 @@
 //! Runs the scripted grasp once and prints how it goes (a tuning aid).
 
+#[path = "common/plan_env.rs"]
+mod plan_env;
+
 use teleop_sim::scripted::{GraspScript, Phase};
 use teleop_sim::{ObjectConfig, Twin, TwinConfig};
 
@@ -8,25 +11,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let seed: u64 = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     let mut twin = Twin::new(TwinConfig { object, seed, ..TwinConfig::default() })?;
     let mut plan = teleop_sim::scripted::GraspPlan::for_twin(&twin);
-    // Thumb postures as four comma-separated angles (rad), open and closed.
-    let thumb = |var: &str| -> Option<[f64; 4]> {
-        let v: Vec<f64> = std::env::var(var).ok()?.split(',').filter_map(|x| x.trim().parse().ok()).collect();
-        v.try_into().ok()
-    };
-    if let Some(t) = thumb("GRASP_THUMB_OPEN") {
-        plan.open_rad[12..16].copy_from_slice(&t);
-    }
-    if let Some(t) = thumb("GRASP_THUMB") {
-        plan.closed_rad[12..16].copy_from_slice(&t);
-    }
-    if let Some(t) = thumb("GRASP_FINGERS") {
-        for f in 0..3 {
-            plan.closed_rad[4 * f..4 * f + 4].copy_from_slice(&t);
-        }
-    }
-    if let Some(h) = std::env::var("GRASP_HEIGHT").ok().and_then(|s| s.parse().ok()) {
-        plan.palm_offset_m.z = h;
-    }
+    plan_env::apply(&mut plan);
     let mut script = GraspScript::with_plan(&twin, plan)?;
     let z0 = twin.ground_truth().object_pose.translation.z;
     let mut last = Phase::Approach;

@@ -282,6 +282,13 @@ impl ArmIk {
         self.solver.solve_warm(target)
     }
 
+    /// Restarts the random sequence of the cold solves' restarts from `seed` (as built from
+    /// `IkConfig::seed`): a caller that runs independent episodes (trials) reseeds at each, so
+    /// that an episode's solutions do not depend on how many restarts the ones before drew.
+    pub fn reseed(&mut self, seed: u64) {
+        self.solver.reseed(seed);
+    }
+
     /// Solve without history from `seed`, with random restarts if needed. Leaves the
     /// history untouched: call [`ArmIk::reset`] once the arm is there.
     pub fn solve_cold(&mut self, target: &Isometry3<f64>, seed: &[f64; ARM_DOF]) -> Result<IkSolution, IkError> {

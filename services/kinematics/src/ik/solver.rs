@@ -780,6 +780,10 @@ impl Solver {
         result
     }
 
+    pub(crate) fn reseed(&mut self, seed: u64) {
+        self.rng = SplitMix64::new(seed);
+    }
+
     pub(crate) fn solve_cold(&mut self, target: &Isometry3<f64>, seed: &[f64; ARM_DOF]) -> Result<IkSolution, IkError> {
         let seed = self.check_arm(seed)?;
         const EXTRA_ATTEMPTS_FOR_PRECISION: usize = 4;
