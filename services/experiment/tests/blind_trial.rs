@@ -13,7 +13,7 @@ use teleop_msgs::v1;
 use teleop_sim::{Twin, TwinConfig};
 
 #[test]
-#[ignore = "fails: every trial now goes through the phases with contacts, meshes and a pose estimate (seed 3: O1 0.8 cm / 4.0°, O2 1.4 cm / 0.8°, O3 0.9 cm / 19.8°), but O3's yaw misses the 15° bound here; O1 and O2 are lost in the lift (the fingers lose the far side) or not placed in time, O3 is placed (d 2.7 cm, α 10.5°); minutes of physics per trial"]
+#[ignore = "fails on O3's yaw: every trial goes through the phases with contacts, meshes and a pose estimate, O2 and O3 are placed (seed 3: O2 d 1.2 cm / α 0.8°, O3 d 2.7 cm / α 10.5°), but O3's estimated yaw is 19.8° off (bound here 15°; its small top face and few side touches leave the long axis loose), and O1 topples in the lift; about 2 minutes of physics"]
 fn the_quick_schedule_runs_with_the_blind_operator() {
     let mut twin = Twin::new(TwinConfig::default()).expect("twin");
     let mut op = BlindOperator::new(AutopilotConfig::default()).expect("autopilot");
