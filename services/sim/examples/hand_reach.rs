@@ -30,8 +30,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let urdf = twin.urdf().ok_or("no robot")?;
     let base = twin.base_pose();
+    // Each tip's chain, read from the description once.
+    let chains: Vec<(&str, Chain)> = ["thumb_tip", "index_tip", "middle_tip", "ring_tip"]
+        .into_iter()
+        .map(|n| Chain::new(urdf, n).map(|c| (n, c)))
+        .collect::<Result<_, _>>()?;
     let tip = |name: &str, hand: [f64; 4]| -> Result<[f64; 3], Box<dyn std::error::Error>> {
-        let chain = Chain::new(urdf, name)?;
+        let chain = &chains.iter().find(|(n, _)| *n == name).ok_or_else(|| format!("no chain to {name}"))?.1;
         let mut q = grasp.to_vec();
         q.extend_from_slice(&hand);
         let p = frame.inverse() * (base * chain.forward(&q));
@@ -40,8 +45,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // THUMB_IK="x,y,z;x,y,z;...": thumb postures (within the joint limits) that put its tip at
     // each point of the grasp frame (mm), by damped least squares on a numeric Jacobian.
     if let Ok(points) = std::env::var("THUMB_IK") {
-        let lo = [0.263, -0.105, -0.189, -0.162];
-        let hi = [1.396, 1.163, 1.644, 1.719];
+        // The thumb joints' limits of the description.
+        let mut lo = [0.0; 4];
+        let mut hi = [0.0; 4];
+        for (j, (l, h)) in lo.iter_mut().zip(hi.iter_mut()).enumerate() {
+            let joint = urdf
+                .joints
+                .iter()
+                .find(|x| x.name == format!("thumb_joint_{j}"))
+                .ok_or_else(|| format!("no thumb_joint_{j}"))?;
+            (*l, *h) = (joint.limit.lower, joint.limit.upper);
+        }
         let mut q = [1.2, 1.0, 0.7, 1.0];
         for point in points.split(';') {
             let t: Vec<f64> = point.split(',').filter_map(|x| x.trim().parse().ok()).collect();
