@@ -95,15 +95,20 @@ pub fn morphed_mesh(
             f64::from(base.normals[3 * i + 1]),
             f64::from(base.normals[3 * i + 2]).max(0.0),
         ];
-        let t = box_exit(n, cfg.object_half_m);
-        let d = (1.0 - alpha) * r + alpha * t.min(3.0 * r);
+        let t = box_exit(n, cfg.object_half_m).min(3.0 * r);
+        let d = (1.0 - alpha) * r + alpha * t;
         let p = [c[0] + d * n[0], c[1] + d * n[1], c[2] + d * n[2]];
         verts.extend(p.map(|x| x as f32));
         normals.extend(n.map(|x| x as f32));
+        // The variance is that of the vertex's destination on the box, not of where the morph
+        // has got to: a GP mesh passes through its contacts at once, so a contact shows a low-
+        // variance patch from the first mesh on (measured at `p`, the patch only appeared once
+        // the morph was ~80 % of the way, i.e. after ~16 contacts, when little red was left).
+        let s = [c[0] + t * n[0], c[1] + t * n[1], c[2] + t * n[2]];
         let near = contacts
             .iter()
             .map(|q| {
-                ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))
+                ((s[0] - q[0]).powi(2) + (s[1] - q[1]).powi(2) + (s[2] - q[2]).powi(2))
                     / (2.0 * length_scale_m * length_scale_m)
             })
             .map(|e| (-e).exp())
@@ -297,5 +302,11 @@ mod tests {
         let lo = var1.iter().copied().fold(f32::MAX, f32::min);
         let hi = var1.iter().copied().fold(f32::MIN, f32::max);
         assert!(lo < 0.1 && hi > 0.9, "variance spans {lo}..{hi}");
+        // The first mesh after a contact, barely morphed, already has its low-variance patch
+        // (and much of it is still high).
+        let (_, _, var2) = morphed_mesh(&base, &cfg, &[top], 0.05);
+        let lo = var2.iter().copied().fold(f32::MAX, f32::min);
+        let high_share = var2.iter().filter(|v| **v > 0.9).count() as f64 / var2.len() as f64;
+        assert!(lo < 0.1 && high_share > 0.3, "first mesh: variance from {lo}, {high_share} of it > 0.9");
     }
 }

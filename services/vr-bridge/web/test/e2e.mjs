@@ -158,7 +158,6 @@ try {
   check('mesh buffers reused across updates (rebuilt only when larger)', s.mesh.uploads > s.mesh.rebuilds && s.mesh.rebuilds <= 2,
     `${s.mesh.uploads} uploads, ${s.mesh.rebuilds} allocations`);
   check('variance spans low to high', s.mesh.varianceMin < 0.3 && s.mesh.varianceMax > 0.7, `${s.mesh.varianceMin.toFixed(3)}..${s.mesh.varianceMax.toFixed(3)}`);
-  const shot2 = await page.screenshot({ path: join(artifacts, 'scene-mesh.png') });
   // The reconstructed mesh lies within the prior's hemisphere (the GP starts from it and the
   // object is inside it), so its pixels are inside the screen box of that hemisphere. Points
   // sampled inside it would miss a thin object or fall behind the arm's translucent links; the
@@ -173,10 +172,26 @@ try {
     }
     return { mesh: { x0: Math.min(...xs), y0: Math.min(...ys), x1: Math.max(...xs), y1: Math.max(...ys) } };
   });
-  const c2 = await sampleColours(analyser, shot2, meshBox);
-  const inBox = c2.at.mesh;
+  // What the camera sees of each colour depends on where the scene's contacts fell (all over
+  // the box, its far side too) and on which mesh the screenshot caught: with three contacts it
+  // saw as little as 89 blue pixels, with fifty only blue on the near side and the red behind.
+  // So the mesh is photographed at successive revisions while the refine phase adds contacts,
+  // and the check passes when one picture shows both; each picture is kept.
+  let inBox = {}, whole = {}, shots = 0, lastRev = -1;
+  // At most six, so that the refine phase (20 s) is still on for the countdown checks below.
+  while (shots < 6) {
+    const m = await page.evaluate(() => window.__vr.mesh);
+    if (!m.visible || m.isPrior || m.revision <= lastRev) break; // the refine phase is over
+    lastRev = m.revision;
+    const shot = await page.screenshot({ path: join(artifacts, shots === 0 ? 'scene-mesh.png' : `scene-mesh-${shots}.png`) });
+    shots++;
+    const c = await sampleColours(analyser, shot, meshBox);
+    inBox = c.at.mesh; whole = c.whole;
+    if ((inBox.blue || 0) > 100 && (inBox.red || 0) > 100) break;
+    await new Promise((r) => setTimeout(r, 700)); // a contact and its mesh every 0.5 s
+  }
   check('screenshot: the mesh shows blue (low variance) and red (high variance)', (inBox.blue || 0) > 100 && (inBox.red || 0) > 100,
-    `in the mesh's box ${JSON.stringify(inBox)}, whole ${JSON.stringify(c2.whole)}`);
+    `picture ${shots} of at most 6 (revision ${lastRev}): in the mesh's box ${JSON.stringify(inBox)}, whole ${JSON.stringify(whole)}`);
 
   // ---- countdowns follow the trial state
   await waitFor(page, 'the 20 s refine countdown', () => window.__vr.trial.phase === 3, null, 60_000);
