@@ -30,6 +30,12 @@ pub struct TwinConfig {
     pub table_friction: f64,
     /// rapier's length scale: contact slop and prediction distances follow it.
     pub length_unit_m: f64,
+    /// rapier's substeps per physics step. The step's time scales with them (most of it is the
+    /// robot multibody's mass matrix, rebuilt every substep): 2 instead of rapier's usual 4
+    /// halves it (release, O1 grasp at 1 kHz: 234-245 us per step against 418-429 us, real-time
+    /// factor 4.1-4.3 against 2.3-2.4), and every acceptance test of the twin holds at 2 (the
+    /// scripted grasps 20/20 for O1, O2 and O3 with their tactile checks, the resting and
+    /// toppling box, joint tracking, determinism, the device protocols).
     pub solver_iterations: usize,
     pub arm: ArmControllerConfig,
     /// The robot; `None` for a scene without it.
@@ -54,7 +60,7 @@ impl Default for TwinConfig {
             base_friction: 0.4,
             table_friction: 0.4,
             length_unit_m: 0.05,
-            solver_iterations: 4,
+            solver_iterations: 2,
             arm: ArmControllerConfig::default(),
             robot: Some(RobotConfig::default()),
             tactile: TactileConfig::default(),
