@@ -144,6 +144,16 @@ impl HandGeometry {
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * r0
     }
 
+    /// The flat hand palm down with its fingers pointing along `fingers_yaw` (rad, from
+    /// world +x), any way round. [`Self::palm_rotation`] has them point across a long axis,
+    /// away from the robot, which is the same rotation for a long axis turned by π.
+    #[must_use]
+    pub fn flat_rotation(fingers_yaw: f64) -> UnitQuaternion<f64> {
+        // For a long axis along world y the fingers point along world +x.
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), fingers_yaw)
+            * Self::palm_rotation(std::f64::consts::FRAC_PI_2)
+    }
+
     /// The hand frame's world pose for the palm at `palm`.
     #[must_use]
     pub fn tcp_for_palm(&self, palm: &Isometry3<f64>) -> Isometry3<f64> {

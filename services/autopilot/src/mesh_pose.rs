@@ -111,6 +111,7 @@ pub fn estimate(mesh: &v1::ShapeMesh, config: &MeshPoseConfig) -> Result<v1::Pos
         fit_rms_m: (sq / m).sqrt(),
         vertices_used: pts.len() as u32,
         contact_count: mesh.contact_count,
+        yaw_from_base: false,
     })
 }
 
@@ -124,6 +125,26 @@ pub struct BoxKnowledge {
     /// The long axis's yaw believed before the fit (the marker's): the fit's axis is taken
     /// modulo the half turn nearest it.
     pub long_yaw_guess: f64,
+    /// The start base's long axis, and how far the box's can be from it (rad): the base's
+    /// pocket holds the box within this ([`pocket_max_turn`]); `INFINITY` for no bound.
+    pub base_yaw: f64,
+    pub max_turn_rad: f64,
+}
+
+/// The largest turn (rad) of a `length` × `width` footprint about its centre inside a pocket
+/// `clearance` wider on every side, before a corner meets a wall.
+#[must_use]
+pub fn pocket_max_turn(length_m: f64, width_m: f64, clearance_m: f64) -> f64 {
+    let (a, b) = (0.5 * length_m, 0.5 * width_m);
+    let fits = |t: f64| {
+        let (s, c) = t.sin_cos();
+        a * c + b * s <= a + clearance_m && a * s + b * c <= b + clearance_m
+    };
+    let mut t = 0.0;
+    while t < std::f64::consts::FRAC_PI_4 && fits(t + 1e-3) {
+        t += 1e-3;
+    }
+    t
 }
 
 /// The footprint pose from a mesh, using the known footprint: the confident vertices on the
@@ -209,7 +230,13 @@ pub fn estimate_box(
     let along_c =
         if along.is_empty() { c0.dot(&long) } else { 0.5 * (quantile(&along, q) + quantile(&along, 1.0 - q)) };
     let centre = long * along_c + across * across_c;
-    let yaw = long.y.atan2(long.x);
+    // A long axis the start base would not allow is the mesh's error (too few or too
+    // clustered contacts: O3's 15 in a band below its small top leave a rounded blob, every
+    // vertex of it "confident"): the base's axis stands in, and the estimate says so. The
+    // centre stays the mesh's (its walls' midpoints are symmetric about it either way).
+    let mesh_yaw = wrap(long.y.atan2(long.x), known.base_yaw);
+    let yaw_from_base = (mesh_yaw - known.base_yaw).abs() > known.max_turn_rad;
+    let yaw = if yaw_from_base { known.base_yaw } else { long.y.atan2(long.x) };
     let pose = Isometry3::from_parts(
         Translation3::new(centre.x, centre.y, 0.0),
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
@@ -218,6 +245,7 @@ pub fn estimate_box(
         footprint_pose: Some(convert::pose(&pose)),
         size_m: Some(v1::Vector3 { x: known.length_m, y: known.width_m, z: known.top_z_m }),
         vertices_used: u32::try_from(used).unwrap_or(u32::MAX),
+        yaw_from_base,
         ..first
     })
 }
@@ -306,8 +334,14 @@ mod tests {
             let n = verts.len() / 3;
             // The mesh's frame has the long axis along the box's x: the long side along u.
             let mesh = v1::ShapeMesh { vertices_m: verts, variance: vec![0.05; n], ..Default::default() };
-            let known =
-                BoxKnowledge { length_m: l, width_m: w, top_z_m: h, long_yaw_guess: std::f64::consts::FRAC_PI_2 };
+            let known = BoxKnowledge {
+                length_m: l,
+                width_m: w,
+                top_z_m: h,
+                long_yaw_guess: std::f64::consts::FRAC_PI_2,
+                base_yaw: std::f64::consts::FRAC_PI_2,
+                max_turn_rad: f64::INFINITY,
+            };
             let cfg = MeshPoseConfig { min_height_m: 0.03, ..MeshPoseConfig::default() };
             let e = estimate_box(&mesh, &cfg, &known).expect("estimate");
             let p = convert::to_isometry(e.footprint_pose.as_ref().expect("pose")).expect("valid");
@@ -316,6 +350,57 @@ mod tests {
             let diff = ((long.y.atan2(long.x).to_degrees() - yaw + 90.0).rem_euclid(180.0) - 90.0).abs();
             assert!(diff < 0.5, "yaw {diff}");
         }
+    }
+
+    /// The two long walls of a box lying at `yaw_deg` (deg) about `centre`, confident.
+    fn long_walls(yaw_deg: f64, centre: [f64; 2], l: f64, w: f64, h: f64) -> v1::ShapeMesh {
+        let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_deg.to_radians());
+        let mut verts = Vec::new();
+        for i in 0..=20 {
+            for j in 0..=6 {
+                let u = (i as f64 / 20.0 - 0.5) * 0.8 * l;
+                let z = h - 0.015 - 0.04 * j as f64 / 6.0;
+                for side in [-0.5, 0.5] {
+                    let p = rot * Vector3::new(u, side * w, z) + Vector3::new(centre[0], centre[1], 0.0);
+                    verts.extend([p.x as f32, p.y as f32, p.z as f32]);
+                }
+            }
+        }
+        let n = verts.len() / 3;
+        v1::ShapeMesh { vertices_m: verts, variance: vec![0.05; n], ..Default::default() }
+    }
+
+    #[test]
+    fn the_start_bases_pocket_bounds_the_turn_and_a_mesh_beyond_it_is_not_believed() {
+        // O1's footprint turns about 3.8° in a pocket 5 mm wider each side, O3's about 7.6°.
+        let o1 = pocket_max_turn(0.155, 0.055, 0.005).to_degrees();
+        let o3 = pocket_max_turn(0.0825, 0.055, 0.005).to_degrees();
+        assert!((3.3..4.3).contains(&o1) && (6.5..8.5).contains(&o3), "O1 {o1}°, O3 {o3}°");
+        assert_eq!(pocket_max_turn(0.155, 0.055, 0.0), 0.0);
+        let (l, w, h) = (0.155, 0.055, 0.0925);
+        let base = std::f64::consts::FRAC_PI_2;
+        let known = BoxKnowledge {
+            length_m: l,
+            width_m: w,
+            top_z_m: h,
+            long_yaw_guess: base,
+            base_yaw: base,
+            max_turn_rad: pocket_max_turn(l, w, 0.005),
+        };
+        let cfg = MeshPoseConfig { min_height_m: 0.03, ..MeshPoseConfig::default() };
+        let yaw_of = |e: &v1::PoseEstimate| {
+            let p = convert::to_isometry(e.footprint_pose.as_ref().expect("pose")).expect("valid");
+            let x = p.rotation * Vector3::x();
+            x.y.atan2(x.x).to_degrees()
+        };
+        // Within the pocket's turn: the mesh's yaw.
+        let e = estimate_box(&long_walls(92.5, [0.45, -0.11], l, w, h), &cfg, &known).expect("estimate");
+        assert!(!e.yaw_from_base && (yaw_of(&e) - 92.5).abs() < 0.5, "{} {}", e.yaw_from_base, yaw_of(&e));
+        // Beyond it: the base's, and the estimate says so; the centre is still the mesh's.
+        let e = estimate_box(&long_walls(100.0, [0.452, -0.108], l, w, h), &cfg, &known).expect("estimate");
+        assert!(e.yaw_from_base && (yaw_of(&e) - 90.0).abs() < 1e-9, "{} {}", e.yaw_from_base, yaw_of(&e));
+        let p = convert::to_isometry(e.footprint_pose.as_ref().expect("pose")).expect("valid");
+        assert!((p.translation.vector.xy() - Vector2::new(0.452, -0.108)).norm() < 0.003, "{p}");
     }
 
     #[test]

@@ -55,6 +55,17 @@ pub struct AutopilotConfig {
     /// to a pose the arm has refused.
     pub max_lead_m: f64,
     pub max_lead_rad: f64,
+    /// The flat hand's search is turned when its hand frame would be nearer the robot's base
+    /// axis than the first, to where it is nearest the second (m).
+    pub min_search_reach_m: f64,
+    pub comfortable_search_reach_m: f64,
+    /// The start base's pocket is this much wider than the box's footprint on every side (m):
+    /// the box cannot have turned further than that lets it.
+    pub start_base_clearance_m: f64,
+    /// A hand turning by more than this on its way to a grasp (rad) turns this much higher
+    /// (m): the open thumb hangs about 10 cm below the palm.
+    pub turn_in_place_rad: f64,
+    pub thumb_hang_m: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -75,6 +86,11 @@ impl Default for AutopilotConfig {
             max_estimate_shift_m: 0.05,
             max_lead_m: 0.03,
             max_lead_rad: 0.25,
+            min_search_reach_m: 0.40,
+            comfortable_search_reach_m: 0.52,
+            start_base_clearance_m: 0.005,
+            turn_in_place_rad: 0.1,
+            thumb_hang_m: 0.10,
         }
     }
 }
@@ -121,6 +137,8 @@ pub struct Autopilot {
     estimate_sent: bool,
     trial_id: String,
     search_floor: Option<Isometry3<f64>>,
+    /// The start base's long axis (the marker's), from the first touch on.
+    base_yaw: Option<f64>,
 }
 
 fn waypoint(pose: Isometry3<f64>, closure: f64, speed_m_s: f64) -> Waypoint {
@@ -166,6 +184,7 @@ impl Autopilot {
             estimate_sent: false,
             trial_id: String::new(),
             search_floor: None,
+            base_yaw: None,
         })
     }
 
@@ -194,6 +213,7 @@ impl Autopilot {
         self.estimate_sent = false;
         self.trial_id.clear();
         self.search_floor = None;
+        self.base_yaw = None;
     }
 
     /// The marker's footprint: (length along its long axis, width, long axis yaw).
@@ -233,19 +253,55 @@ impl Autopilot {
     fn plan_search(&mut self, view: &OperatorView<'_>) -> Result<(), AutopilotError> {
         let (c, r) = Self::hemisphere(view)?;
         let (_, _, long_yaw, _) = Self::marker(view)?;
-        let rot = HandGeometry::palm_rotation(long_yaw);
         let fingers = [0, 1, 2];
-        let above =
-            self.hand.tcp_for_tips(&Point3::new(c.x, c.y, c.z + r + self.cfg.search_clearance_m), rot, &fingers);
+        let search_tips = Point3::new(c.x, c.y, c.z + r + self.cfg.search_clearance_m);
+        // The flat hand's fingers point across the marker's long axis, away from the robot, so
+        // its hand frame is about 18 cm behind the fingertips, towards the robot. When that
+        // puts the wrist near the robot's base (a tall object's higher search: O3), the
+        // descent ends in the arm's self-collision margin, so the fingers are turned to point
+        // along another axis of the marker: the one that leaves the wrist nearest a
+        // comfortable reach. (O3, seeds 1-3: fingers along the long axis with the wrist on
+        // the robot's right, 0.54 m out, descended without an IK refusal; pointing back at
+        // the robot (0.64 m) or along the long axis the other way (0.46 m) folded the palm
+        // onto the forearm, and the joint-space recovery swept the hand through the box.)
+        let base = view.robot_base.translation.vector.xy();
+        let reach = |rot: UnitQuaternion<f64>| {
+            let tcp = self.hand.tcp_for_tips(&search_tips, rot, &fingers);
+            (tcp.translation.vector.xy() - base).norm()
+        };
+        let mut rot = HandGeometry::palm_rotation(long_yaw);
+        if reach(rot) < self.cfg.min_search_reach_m {
+            let across =
+                crate::grasp::unwrap_half_turn(long_yaw, std::f64::consts::FRAC_PI_2) - std::f64::consts::FRAC_PI_2;
+            let comfort = |r: &UnitQuaternion<f64>| (reach(*r) - self.cfg.comfortable_search_reach_m).abs();
+            if let Some(r) = [1.0, 2.0, 3.0]
+                .map(|k| HandGeometry::flat_rotation(across + k * std::f64::consts::FRAC_PI_2))
+                .into_iter()
+                .min_by(|a, b| comfort(a).total_cmp(&comfort(b)))
+            {
+                rot = r;
+            }
+        }
+        let above = self.hand.tcp_for_tips(&search_tips, rot, &fingers);
         let floor = self.hand.tcp_for_tips(&Point3::new(c.x, c.y, c.z + self.cfg.tip_radius_m), rot, &fingers);
-        // Up first, out of the table's way, then over the hemisphere.
+        // Up first, until the lowest fingertip (as the scene shows the hand now) is at the
+        // height the search travels at, then over the hemisphere, turning palm down on the
+        // way: the fingertips go from that height to the same height, palm down. Raising only
+        // to the hand frame's height over the hemisphere swept the fingertips of the start
+        // posture (18 cm below the hand frame) through the top of a tall box on the way (O3,
+        // 15.5 cm): it was knocked over or pushed before the search began. (Turning palm down
+        // in place first put the arm in its self-collision margin at the start pose.)
+        let travel_tips_z = c.z + r + self.cfg.search_clearance_m;
         let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
+        let tips_below_hand = view
+            .fingertips_m
+            .iter()
+            .map(|t| view.hand_pose.translation.z - t.z)
+            .fold(f64::NEG_INFINITY, f64::max)
+            .max(0.0);
+        let up_z = current.translation.z.max(travel_tips_z + tips_below_hand);
         let up = Isometry3::from_parts(
-            Translation3::new(
-                current.translation.x,
-                current.translation.y,
-                current.translation.z.max(above.translation.z),
-            ),
+            Translation3::new(current.translation.x, current.translation.y, up_z),
             current.rotation,
         );
         self.queue.push_back(flat(up, self.cfg.travel_speed_m_s));
@@ -258,17 +314,33 @@ impl Autopilot {
         Ok(())
     }
 
+    /// What the operator knows of the box besides the mesh. The long axis is the marker's (the
+    /// start base's) and the base's pocket bounds how far the box can have turned from it.
+    fn knowledge(&self, b: &Belief) -> BoxKnowledge {
+        BoxKnowledge {
+            length_m: b.length_m,
+            width_m: b.width_m,
+            top_z_m: b.top_z,
+            long_yaw_guess: b.long_yaw,
+            base_yaw: self.base_yaw.unwrap_or(b.long_yaw),
+            max_turn_rad: mesh_pose::pocket_max_turn(b.length_m, b.width_m, self.cfg.start_base_clearance_m),
+        }
+    }
+
     /// The belief about the box, re-centred on the mesh's estimate when it has a credible one.
     fn refresh_belief(&mut self, view: &OperatorView<'_>) {
-        let (Some(b), Some(mesh)) = (self.belief.as_mut(), view.mesh) else { return };
+        let (Some(belief), Some(mesh)) = (self.belief, view.mesh) else { return };
+        // While probing the mesh's own axis is followed, however far from the base's: the
+        // probes along the base's axis of a tall box (O3, seeds 1-3) pushed it 3.5-7 cm off
+        // the base, those along the mesh's (up to 30° off) moved it 1-5 mm.
+        let known = BoxKnowledge { max_turn_rad: f64::INFINITY, ..self.knowledge(&belief) };
+        let Some(b) = self.belief.as_mut() else { return };
         let Ok((c, _)) = Self::hemisphere(view) else { return };
         let mut cfg = self.cfg.mesh_pose.clone();
         let height = view.trial.target_height_m;
         if height.is_finite() && height > 0.0 {
             cfg.min_height_m = cfg.min_height_m.max(b.top_z - (1.0 - self.cfg.min_height_fraction) * height);
         }
-        let known =
-            BoxKnowledge { length_m: b.length_m, width_m: b.width_m, top_z_m: b.top_z, long_yaw_guess: b.long_yaw };
         if let Ok(e) = mesh_pose::estimate_box(mesh, &cfg, &known)
             && let Some(p) = e.footprint_pose.as_ref().and_then(|p| convert::to_isometry(p).ok())
         {
@@ -278,6 +350,32 @@ impl Autopilot {
                 b.long_yaw = crate::grasp::unwrap_half_turn(yaw_of(&p), b.long_yaw);
             }
         }
+    }
+
+    /// From `current` (open) to 3 cm above the grasp `g`: open where the hand is, up before
+    /// any lateral move (the fingers may be around the box), over, down. A turn of the hand
+    /// on the way is made higher by the open thumb's hang below the palm: turned over the box
+    /// at the hover's height, the thumb swept through its top (O3 standing on its end was
+    /// toppled as the hand turned from the probes' axis onto the estimate's).
+    fn approach(&mut self, current: &Isometry3<f64>, g: &Isometry3<f64>) {
+        let travel = self.cfg.travel_speed_m_s;
+        let hover = raised(g, 0.03);
+        let turning = current.rotation.angle_to(&g.rotation) > self.cfg.turn_in_place_rad;
+        let high_z = current.translation.z.max(hover.translation.z + if turning { self.cfg.thumb_hang_m } else { 0.0 });
+        let up = Isometry3::from_parts(
+            Translation3::new(current.translation.x, current.translation.y, high_z),
+            current.rotation,
+        );
+        self.queue.push_back(waypoint(*current, 0.0, travel));
+        self.queue.push_back(waypoint(up, 0.0, travel));
+        if turning {
+            let over = Isometry3::from_parts(
+                Translation3::new(hover.translation.x, hover.translation.y, high_z),
+                hover.rotation,
+            );
+            self.queue.push_back(untucked(over, travel));
+        }
+        self.queue.push_back(untucked(hover, travel));
     }
 
     /// Phase 2: the next grasp closure, if the countdown leaves time for it.
@@ -290,16 +388,7 @@ impl Autopilot {
         self.tried.push(probe::fraction_of(&b, &p));
         let g = self.hand.grasp_tcp(&b.top_at(p.offset_m), b.long_yaw, Self::object(view));
         let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
-        let hover = raised(&g, 0.03);
-        // Open and up before any lateral move: the fingers may be around the box.
-        let lift_z = current.translation.z.max(hover.translation.z);
-        let up = Isometry3::from_parts(
-            Translation3::new(current.translation.x, current.translation.y, lift_z),
-            current.rotation,
-        );
-        self.queue.push_back(waypoint(current, 0.0, self.cfg.travel_speed_m_s));
-        self.queue.push_back(waypoint(up, 0.0, self.cfg.travel_speed_m_s));
-        self.queue.push_back(untucked(hover, self.cfg.travel_speed_m_s));
+        self.approach(&current, &g);
         self.queue.push_back(waypoint(g, 0.0, self.cfg.careful_speed_m_s));
         let mut close = waypoint(g, 1.0, self.cfg.careful_speed_m_s);
         close.dwell_s = 0.3;
@@ -316,8 +405,7 @@ impl Autopilot {
         if height.is_finite() && height > 0.0 {
             cfg.min_height_m = cfg.min_height_m.max(b.top_z - (1.0 - self.cfg.min_height_fraction) * height);
         }
-        let known =
-            BoxKnowledge { length_m: b.length_m, width_m: b.width_m, top_z_m: b.top_z, long_yaw_guess: b.long_yaw };
+        let known = self.knowledge(&b);
         let from_mesh = view.mesh.and_then(|m| mesh_pose::estimate_box(m, &cfg, &known).ok()).filter(|e| {
             let Ok((c, _)) = Self::hemisphere(view) else { return false };
             e.footprint_pose
@@ -355,19 +443,8 @@ impl Autopilot {
         let object = Self::object(view);
         let g = self.hand.grasp_tcp(&top, yaw, object);
         let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
-        let hover = raised(&g, 0.03);
-        let up = Isometry3::from_parts(
-            Translation3::new(
-                current.translation.x,
-                current.translation.y,
-                current.translation.z.max(hover.translation.z),
-            ),
-            current.rotation,
-        );
         let (travel, careful) = (self.cfg.travel_speed_m_s, self.cfg.careful_speed_m_s);
-        self.queue.push_back(waypoint(current, 0.0, travel));
-        self.queue.push_back(waypoint(up, 0.0, travel));
-        self.queue.push_back(untucked(hover, travel));
+        self.approach(&current, &g);
         self.queue.push_back(waypoint(g, 0.0, careful));
         let mut close = waypoint(g, 1.0, careful);
         close.dwell_s = self.cfg.settle_s;
@@ -519,6 +596,7 @@ impl Autopilot {
             touching.iter().copied().fold(f64::INFINITY, f64::min)
         };
         self.top_z = Some(top);
+        self.base_yaw = Some(long_yaw);
         self.belief = Some(Belief { centre_xy: [c.x, c.y], long_yaw, top_z: top, length_m: length, width_m: width });
         self.queue.clear();
         self.dwell_since = None;

@@ -28,6 +28,11 @@ pub struct ProtocolConfig {
     /// The red hemisphere on the table (the GP prior): centre (z = table top) and radius.
     pub prior_center_m: [f64; 3],
     pub prior_radius_m: f64,
+    /// The hemisphere is where the operator is told the object lies, so it must reach over
+    /// the object's top by at least this much (m): O3 standing on its end (15.5 cm on the
+    /// start base) is taller than the 12 cm that holds O1 and O2, and with 12 cm a touch on
+    /// its top was not "in the hemisphere" (phase 1 went on until a finger bumped its side).
+    pub prior_top_margin_m: f64,
     /// A fingertip presses on something when its contact force exceeds this (N).
     pub contact_force_n: f64,
     /// A fingertip touches the box when it presses within this distance of the box's
@@ -55,6 +60,7 @@ impl Default for ProtocolConfig {
             explore_limit_s: 120.0,
             prior_center_m: [0.45, -0.11, 0.0],
             prior_radius_m: 0.12,
+            prior_top_margin_m: 0.015,
             contact_force_n: 0.2,
             touch_distance_m: 0.015,
             rest_speed_m_s: 0.01,
@@ -116,6 +122,7 @@ pub struct Estimate {
     pub received_s: f64,
     pub footprint_pose: Isometry3<f64>,
     pub contact_count: u32,
+    pub yaw_from_base: bool,
 }
 
 /// One trial's protocol.
@@ -207,20 +214,35 @@ impl TrialMachine {
         let Some(pose) = msg.footprint_pose.as_ref().and_then(|p| convert::to_isometry(p).ok()) else {
             return false;
         };
-        self.estimate = Some(Estimate { received_s: time_s, footprint_pose: pose, contact_count: msg.contact_count });
+        self.estimate = Some(Estimate {
+            received_s: time_s,
+            footprint_pose: pose,
+            contact_count: msg.contact_count,
+            yaw_from_base: msg.yaw_from_base,
+        });
         true
+    }
+
+    /// The red hemisphere's radius for this trial's configuration: the configured one, or
+    /// more for an object whose top it would not reach.
+    #[must_use]
+    pub fn prior_radius_m(&self) -> f64 {
+        let top = self.scene.start_pose.translation.z + 0.5 * self.scene.target_height_m;
+        let reach = top - self.config.prior_center_m[2] + self.config.prior_top_margin_m;
+        self.config.prior_radius_m.max(reach)
     }
 
     fn touching(&self, obs: &Observation) -> (bool, bool) {
         let half = 0.5 * Vector3::from(teleop_sim::scene::BOX_SIZE_M);
         let c = Point3::from(Vector3::from(self.config.prior_center_m));
+        let radius = self.prior_radius_m();
         let mut in_hemisphere = false;
         let mut on_box = false;
         for (p, f) in &obs.fingertips {
             if *f < self.config.contact_force_n {
                 continue;
             }
-            if (p - c).norm() <= self.config.prior_radius_m && p.z >= c.z - 0.005 {
+            if (p - c).norm() <= radius && p.z >= c.z - 0.005 {
                 in_hemisphere = true;
             }
             let local = obs.object_pose.inverse_transform_point(p);
@@ -345,12 +367,18 @@ impl TrialMachine {
     fn complete(&self, mut w: v1::TrialResult) -> v1::TrialResult {
         w.explore_time_s = self.explore_time_s.unwrap_or(self.last_time_s - self.trial_start_s);
         w.contacts_at_refine_end = self.contacts_at_refine_end;
+        if let Some(truth) = &self.truth_at_refine_end {
+            let (shift_cm, turn_deg) = object_move(&self.scene.start_pose, truth);
+            w.refine_object_shift_cm = shift_cm;
+            w.refine_object_turn_deg = turn_deg;
+        }
         if let (Some(est), Some(truth)) = (&self.estimate, &self.truth_at_refine_end) {
             let (e_pos, e_yaw) = estimate_errors(&self.scene.start_pose, truth, &est.footprint_pose);
             w.has_estimate = true;
             w.contacts_at_refine_end = w.contacts_at_refine_end.max(est.contact_count);
             w.estimate_position_error_cm = e_pos;
             w.estimate_orientation_error_deg = e_yaw;
+            w.estimate_yaw_from_base = est.yaw_from_base;
         }
         w
     }
@@ -378,7 +406,7 @@ impl TrialMachine {
                 z: 0.0,
             }),
             prior_center_m: Some(convert::vec3(&Vector3::from(self.config.prior_center_m))),
-            prior_radius_m: self.config.prior_radius_m,
+            prior_radius_m: self.prior_radius_m(),
             result: self.result.clone(),
             target_height_m: self.scene.target_height_m,
             seed: t.seed,
@@ -400,11 +428,26 @@ pub fn estimate_errors(start_pose: &Isometry3<f64>, truth: &Isometry3<f64>, esti
     (100.0 * d, wrap_half_turn_deg(yaw(est_long) - yaw(true_long)).abs())
 }
 
+/// How far an object moved from `start` to `now`: its centre's shift in the table plane (cm)
+/// and its long axis's turn about the vertical (deg, modulo the half turn).
+#[must_use]
+pub fn object_move(start: &Isometry3<f64>, now: &Isometry3<f64>) -> (f64, f64) {
+    let (_, long) = configuration_axes(start);
+    let mut e = Vector3::zeros();
+    e[long] = 1.0;
+    let yaw = |p: &Isometry3<f64>| {
+        let v = p.rotation * e;
+        v.y.atan2(v.x).to_degrees()
+    };
+    let d = (now.translation.vector - start.translation.vector).xy().norm();
+    (100.0 * d, wrap_half_turn_deg(yaw(now) - yaw(start)).abs())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::schedule::Schedule;
-    use nalgebra::Translation3;
+    use nalgebra::{Translation3, UnitQuaternion};
     use teleop_sim::SceneLayout;
     use teleop_sim::scene::Scene;
 
@@ -570,5 +613,37 @@ mod tests {
         assert!((r.estimate_position_error_cm - 1.0).abs() < 1e-6, "{r:?}");
         assert!((r.estimate_orientation_error_deg - 3.0).abs() < 1e-6, "{r:?}");
         assert_eq!(r.contacts_at_refine_end, 42);
+    }
+
+    #[test]
+    fn the_object_move_in_phase_2_is_its_shift_and_its_long_axis_turn() {
+        // O3 stands on its end: its long axis in the table plane is not its x axis; the turn
+        // is measured about the vertical, modulo the half turn.
+        let s = Scene::build(ObjectConfig::O3, &SceneLayout::default());
+        let start = s.box_start;
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 190f64.to_radians());
+        let moved = Isometry3::from_parts(
+            Translation3::from(start.translation.vector + Vector3::new(0.03, -0.04, 0.0)),
+            turn * start.rotation,
+        );
+        let (d, a) = object_move(&start, &moved);
+        assert!((d - 5.0).abs() < 1e-9 && (a - 10.0).abs() < 1e-9, "{d} cm {a}°");
+        assert_eq!(object_move(&start, &start), (0.0, 0.0));
+    }
+
+    #[test]
+    fn the_hemisphere_reaches_over_every_configuration_and_a_touch_on_the_top_starts_phase_2() {
+        for o in [ObjectConfig::O1, ObjectConfig::O2, ObjectConfig::O3] {
+            let mut m = machine(o);
+            let start = m.scene.start_pose;
+            let top = start.translation.z + o.world_half_extent_m().z;
+            let r = m.state().prior_radius_m;
+            assert!(r >= 0.12 && r >= top + 0.015 - 1e-12, "{o:?}: radius {r} for a top at {top}");
+            if o != ObjectConfig::O3 {
+                assert!((r - 0.12).abs() < 1e-12, "{o:?} keeps the configured radius: {r}");
+            }
+            assert!(m.observe(&at(&m, 12.0, start, vec![on_top(o, &start)]), 0), "{o:?}");
+            assert_eq!(m.phase(), Phase::Refine, "{o:?}");
+        }
     }
 }

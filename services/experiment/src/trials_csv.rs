@@ -1,6 +1,8 @@
 //! The trials file of an experiment run, in the schema `teleop-analysis` reads (its
 //! `TRIALS_CSV.md`): the required and optional columns of that schema, then this crate's
-//! extras (seed, tilt, the operator's estimate errors, contacts, exploration time, detail),
+//! extras (seed, tilt, the operator's estimate errors, contacts, exploration time, detail,
+//! operator, how far the object was moved in phase 2, and whether the estimate's yaw was the
+//! start base's instead of the mesh's),
 //! which the analysis keeps as extras. Rows are appended and flushed one trial at a time, so
 //! an interrupted run keeps what it measured.
 
@@ -14,7 +16,7 @@ use crate::error::ExperimentError;
 use crate::schedule::ScheduledTrial;
 
 /// Columns after the analysis schema's own.
-pub const EXTRAS: [&str; 9] = [
+pub const EXTRAS: [&str; 12] = [
     "seed",
     "tilt_deg",
     "explore_time_s",
@@ -24,6 +26,9 @@ pub const EXTRAS: [&str; 9] = [
     "estimate_orientation_error_deg",
     "failure_detail",
     "operator",
+    "refine_object_shift_cm",
+    "refine_object_turn_deg",
+    "estimate_yaw_from_base",
 ];
 
 /// The header line's fields.
@@ -82,6 +87,9 @@ pub fn row(trial: &ScheduledTrial, result: &v1::TrialResult, operator: &str) -> 
         est(result.estimate_orientation_error_deg),
         result.detail.clone(),
         operator.to_owned(),
+        num(result.refine_object_shift_cm),
+        num(result.refine_object_turn_deg),
+        if result.has_estimate { if result.estimate_yaw_from_base { "1" } else { "0" } } else { "NA" }.to_owned(),
     ]
 }
 

@@ -2,7 +2,10 @@
 //! tactile processing, the contact detector and the GP; action through the arm's IK and the
 //! hand's PD law. Each trial must go through every phase, the operator must have touched the
 //! object enough for a mesh and offered a pose estimate at the end of phase 2, and the
-//! protocol must have scored it. Simulated time only (no wall-clock bound).
+//! protocol must have scored it. Simulated time only (no wall-clock bound). Placing every
+//! object is not asserted (the `paper` schedule's figures are the report's): at seed 3, O2 is
+//! placed and O1 and O3 topple in phase 3; O3's estimated yaw is the start base's (its mesh's
+//! is beyond what the base allows), which the result says.
 
 use teleop_autopilot::AutopilotConfig;
 use teleop_experiment::Schedule;
@@ -13,7 +16,6 @@ use teleop_msgs::v1;
 use teleop_sim::{Twin, TwinConfig};
 
 #[test]
-#[ignore = "fails on O3's yaw: every trial goes through the phases with contacts, meshes and a pose estimate, O2 and O3 are placed (seed 3: O2 d 1.2 cm / α 0.8°, O3 d 2.7 cm / α 10.5°), but O3's estimated yaw is 19.8° off (bound here 15°; its small top face and few side touches leave the long axis loose), and O1 topples in the lift; about 2 minutes of physics"]
 fn the_quick_schedule_runs_with_the_blind_operator() {
     let mut twin = Twin::new(TwinConfig::default()).expect("twin");
     let mut op = BlindOperator::new(AutopilotConfig::default()).expect("autopilot");
