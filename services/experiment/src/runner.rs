@@ -34,6 +34,8 @@ pub struct Group {
     pub estimates: usize,
     /// Estimates within 1 cm and 5° of the truth at the end of phase 2.
     pub estimates_good: usize,
+    /// Of those, the ones whose yaw was the mesh's (not the start base's stand-in).
+    pub estimates_good_from_mesh: usize,
 }
 
 fn mean(v: &[f64]) -> Option<f64> {
@@ -63,6 +65,9 @@ impl Group {
             self.estimates += 1;
             if r.estimate_position_error_cm <= 1.0 && r.estimate_orientation_error_deg <= 5.0 {
                 self.estimates_good += 1;
+                if !r.estimate_yaw_from_base {
+                    self.estimates_good_from_mesh += 1;
+                }
             }
         }
     }
@@ -101,7 +106,10 @@ impl Group {
             f(self.median_time_s(), " s"),
         );
         if self.estimates > 0 {
-            s += &format!(", estimate within 1 cm/5° in {}/{}", self.estimates_good, self.estimates);
+            s += &format!(
+                ", estimate within 1 cm/5° in {}/{} ({} with the mesh's own yaw)",
+                self.estimates_good, self.estimates, self.estimates_good_from_mesh
+            );
         } else {
             s += ", no pose estimates";
         }
