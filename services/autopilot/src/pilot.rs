@@ -291,7 +291,6 @@ impl Autopilot {
         // posture (18 cm below the hand frame) through the top of a tall box on the way (O3,
         // 15.5 cm): it was knocked over or pushed before the search began. (Turning palm down
         // in place first put the arm in its self-collision margin at the start pose.)
-        let travel_tips_z = c.z + r + self.cfg.search_clearance_m;
         let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
         let tips_below_hand = view
             .fingertips_m
@@ -299,7 +298,7 @@ impl Autopilot {
             .map(|t| view.hand_pose.translation.z - t.z)
             .fold(f64::NEG_INFINITY, f64::max)
             .max(0.0);
-        let up_z = current.translation.z.max(travel_tips_z + tips_below_hand);
+        let up_z = current.translation.z.max(search_tips.z + tips_below_hand);
         let up = Isometry3::from_parts(
             Translation3::new(current.translation.x, current.translation.y, up_z),
             current.rotation,
@@ -327,6 +326,17 @@ impl Autopilot {
         }
     }
 
+    /// The pose estimate's vertex selection: no lower than the object's height allows below
+    /// the top found by the first touch (the base and its edges are not the box).
+    fn mesh_pose_config(&self, view: &OperatorView<'_>, b: &Belief) -> MeshPoseConfig {
+        let mut cfg = self.cfg.mesh_pose.clone();
+        let height = view.trial.target_height_m;
+        if height.is_finite() && height > 0.0 {
+            cfg.min_height_m = cfg.min_height_m.max(b.top_z - (1.0 - self.cfg.min_height_fraction) * height);
+        }
+        cfg
+    }
+
     /// The belief about the box, re-centred on the mesh's estimate when it has a credible one.
     fn refresh_belief(&mut self, view: &OperatorView<'_>) {
         let (Some(belief), Some(mesh)) = (self.belief, view.mesh) else { return };
@@ -334,21 +344,15 @@ impl Autopilot {
         // probes along the base's axis of a tall box (O3, seeds 1-3) pushed it 3.5-7 cm off
         // the base, those along the mesh's (up to 30° off) moved it 1-5 mm.
         let known = BoxKnowledge { max_turn_rad: f64::INFINITY, ..self.knowledge(&belief) };
-        let Some(b) = self.belief.as_mut() else { return };
         let Ok((c, _)) = Self::hemisphere(view) else { return };
-        let mut cfg = self.cfg.mesh_pose.clone();
-        let height = view.trial.target_height_m;
-        if height.is_finite() && height > 0.0 {
-            cfg.min_height_m = cfg.min_height_m.max(b.top_z - (1.0 - self.cfg.min_height_fraction) * height);
-        }
+        let cfg = self.mesh_pose_config(view, &belief);
         if let Ok(e) = mesh_pose::estimate_box(mesh, &cfg, &known)
             && let Some(p) = e.footprint_pose.as_ref().and_then(|p| convert::to_isometry(p).ok())
+            && (p.translation.vector.xy() - c.coords.xy()).norm() <= self.cfg.max_estimate_shift_m
+            && let Some(b) = self.belief.as_mut()
         {
-            let shift = (p.translation.vector.xy() - c.coords.xy()).norm();
-            if shift <= self.cfg.max_estimate_shift_m {
-                b.centre_xy = [p.translation.x, p.translation.y];
-                b.long_yaw = crate::grasp::unwrap_half_turn(yaw_of(&p), b.long_yaw);
-            }
+            b.centre_xy = [p.translation.x, p.translation.y];
+            b.long_yaw = crate::grasp::unwrap_half_turn(yaw_of(&p), b.long_yaw);
         }
     }
 
@@ -400,11 +404,7 @@ impl Autopilot {
     /// The estimate at the end of phase 2: the mesh's, else the belief probing left.
     fn make_estimate(&mut self, view: &OperatorView<'_>) -> Option<v1::PoseEstimate> {
         let b = self.belief?;
-        let mut cfg = self.cfg.mesh_pose.clone();
-        let height = view.trial.target_height_m;
-        if height.is_finite() && height > 0.0 {
-            cfg.min_height_m = cfg.min_height_m.max(b.top_z - (1.0 - self.cfg.min_height_fraction) * height);
-        }
+        let cfg = self.mesh_pose_config(view, &b);
         let known = self.knowledge(&b);
         let from_mesh = view.mesh.and_then(|m| mesh_pose::estimate_box(m, &cfg, &known).ok()).filter(|e| {
             let Ok((c, _)) = Self::hemisphere(view) else { return false };

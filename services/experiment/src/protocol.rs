@@ -368,17 +368,15 @@ impl TrialMachine {
         w.explore_time_s = self.explore_time_s.unwrap_or(self.last_time_s - self.trial_start_s);
         w.contacts_at_refine_end = self.contacts_at_refine_end;
         if let Some(truth) = &self.truth_at_refine_end {
-            let (shift_cm, turn_deg) = object_move(&self.scene.start_pose, truth);
-            w.refine_object_shift_cm = shift_cm;
-            w.refine_object_turn_deg = turn_deg;
-        }
-        if let (Some(est), Some(truth)) = (&self.estimate, &self.truth_at_refine_end) {
-            let (e_pos, e_yaw) = estimate_errors(&self.scene.start_pose, truth, &est.footprint_pose);
-            w.has_estimate = true;
-            w.contacts_at_refine_end = w.contacts_at_refine_end.max(est.contact_count);
-            w.estimate_position_error_cm = e_pos;
-            w.estimate_orientation_error_deg = e_yaw;
-            w.estimate_yaw_from_base = est.yaw_from_base;
+            (w.refine_object_shift_cm, w.refine_object_turn_deg) = object_move(&self.scene.start_pose, truth);
+            if let Some(est) = &self.estimate {
+                let (e_pos, e_yaw) = estimate_errors(&self.scene.start_pose, truth, &est.footprint_pose);
+                w.has_estimate = true;
+                w.contacts_at_refine_end = w.contacts_at_refine_end.max(est.contact_count);
+                w.estimate_position_error_cm = e_pos;
+                w.estimate_orientation_error_deg = e_yaw;
+                w.estimate_yaw_from_base = est.yaw_from_base;
+            }
         }
         w
     }
@@ -419,28 +417,29 @@ impl TrialMachine {
 #[must_use]
 pub fn estimate_errors(start_pose: &Isometry3<f64>, truth: &Isometry3<f64>, estimate: &Isometry3<f64>) -> (f64, f64) {
     let d = (estimate.translation.vector - truth.translation.vector).xy().norm();
+    let est_long = estimate.rotation * Vector3::x();
+    (100.0 * d, wrap_half_turn_deg(yaw_deg(est_long) - long_yaw_deg(start_pose, truth)).abs())
+}
+
+fn yaw_deg(v: Vector3<f64>) -> f64 {
+    v.y.atan2(v.x).to_degrees()
+}
+
+/// Yaw (deg) of the object's long axis at `pose`, the axis being the one that was long in the
+/// table plane at `start_pose`.
+fn long_yaw_deg(start_pose: &Isometry3<f64>, pose: &Isometry3<f64>) -> f64 {
     let (_, long) = configuration_axes(start_pose);
     let mut e = Vector3::zeros();
     e[long] = 1.0;
-    let true_long = truth.rotation * e;
-    let est_long = estimate.rotation * Vector3::x();
-    let yaw = |v: Vector3<f64>| v.y.atan2(v.x).to_degrees();
-    (100.0 * d, wrap_half_turn_deg(yaw(est_long) - yaw(true_long)).abs())
+    yaw_deg(pose.rotation * e)
 }
 
 /// How far an object moved from `start` to `now`: its centre's shift in the table plane (cm)
 /// and its long axis's turn about the vertical (deg, modulo the half turn).
 #[must_use]
 pub fn object_move(start: &Isometry3<f64>, now: &Isometry3<f64>) -> (f64, f64) {
-    let (_, long) = configuration_axes(start);
-    let mut e = Vector3::zeros();
-    e[long] = 1.0;
-    let yaw = |p: &Isometry3<f64>| {
-        let v = p.rotation * e;
-        v.y.atan2(v.x).to_degrees()
-    };
     let d = (now.translation.vector - start.translation.vector).xy().norm();
-    (100.0 * d, wrap_half_turn_deg(yaw(now) - yaw(start)).abs())
+    (100.0 * d, wrap_half_turn_deg(long_yaw_deg(start, now) - long_yaw_deg(start, start)).abs())
 }
 
 #[cfg(test)]

@@ -177,6 +177,7 @@ try {
   // saw as little as 89 blue pixels, with fifty only blue on the near side and the red behind.
   // So the mesh is photographed at successive revisions while the refine phase adds contacts,
   // and the check passes when one picture shows both; each picture is kept.
+  const bothColours = (c) => (c.blue || 0) > 100 && (c.red || 0) > 100;
   let inBox = {}, whole = {}, shots = 0, lastRev = -1;
   // At most six, so that the refine phase (20 s) is still on for the countdown checks below.
   while (shots < 6) {
@@ -187,10 +188,10 @@ try {
     shots++;
     const c = await sampleColours(analyser, shot, meshBox);
     inBox = c.at.mesh; whole = c.whole;
-    if ((inBox.blue || 0) > 100 && (inBox.red || 0) > 100) break;
+    if (bothColours(inBox)) break;
     await new Promise((r) => setTimeout(r, 700)); // a contact and its mesh every 0.5 s
   }
-  check('screenshot: the mesh shows blue (low variance) and red (high variance)', (inBox.blue || 0) > 100 && (inBox.red || 0) > 100,
+  check('screenshot: the mesh shows blue (low variance) and red (high variance)', bothColours(inBox),
     `picture ${shots} of at most 6 (revision ${lastRev}): in the mesh's box ${JSON.stringify(inBox)}, whole ${JSON.stringify(whole)}`);
 
   // ---- countdowns follow the trial state
