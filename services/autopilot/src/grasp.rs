@@ -24,33 +24,67 @@ pub fn posture(finger: [f64; 4], thumb: [f64; 4]) -> [f64; 16] {
 /// A hand posture as the angles of one finger (all three alike) and of the thumb, rad.
 pub type FingersAndThumb = ([f64; 4], [f64; 4]);
 
-/// The open hand: fingers straight, thumb opposed and out of the way.
-pub const OPEN: FingersAndThumb = ([0.0, 0.0, 0.0, 0.0], [1.0, 0.2, 0.0, 0.0]);
-/// The closed grasp the PD pulls towards (the box stops the fingers well before it).
-pub const CLOSED: FingersAndThumb = ([0.0, 1.3, 1.3, 1.3], [1.3, 0.9, 1.0, 1.0]);
-
-/// Across the wide O2 box (8.25 cm, 5.5 cm tall behind the base's 2 cm edge walls) the default
-/// thumb sweeps in low and rising, under the box's near edge, and the fully flexing fingers
-/// outpush it, so the box slides into the near wall and tilts up on it. There the thumb opens
-/// 2.4 cm off the near face, 1 cm above the box's centre (clear of the wall), and closes
-/// along a nearly horizontal line opposite the middle finger, and the fingers close to 0.9 rad
-/// per joint so their push about matches what the thumb holds at the torque clamp. The same
-/// pre-shape as the twin's scripted grasp (`teleop_sim::scripted`), which holds O2 with it.
+/// The thumb's own pre-shape, found by position IK on its chain for the wide O2 box
+/// (services/sim/examples/hand_reach.rs): open with its tip 2.4 cm off the near face, 1 cm
+/// above the box's centre, closing along a nearly straight horizontal line opposite the middle
+/// finger; the fingers close to 0.9 rad per joint so their push about matches what the
+/// thumb's joints hold at the torque clamp. The same pre-shape as the twin's scripted grasp of
+/// O2 (`teleop_sim::scripted`), which holds O2 with it. The scripted grasp's default for O1
+/// and O3 (thumb open at [1.0, 0.2, 0, 0], closing to [1.3, 0.9, 1.0, 1.0], fingers to 1.3
+/// rad) sweeps the thumb in low and rising, under the box's near edge: across O2 the fully
+/// flexing fingers outpush it and the box slides into the base's near wall and tilts up on
+/// it; see [`top_grasp`] for O1 and O3.
 pub const WIDE_OPEN: FingersAndThumb = ([0.0, 0.0, 0.0, 0.0], [1.120, 1.163, 0.517, 1.302]);
 pub const WIDE_CLOSED: FingersAndThumb = ([0.0, 0.9, 0.9, 0.9], [1.396, 0.481, 0.991, 0.086]);
 
-/// The open and closed postures of the top grasp of configuration `object` (the operator is
-/// told the configuration, as the paper's operator was).
+/// The operator's top grasp of one configuration (the operator is told the configuration,
+/// as the paper's operator was): the finger postures it opens and closes between, and where
+/// the palm goes relative to the estimated top face's centre.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TopGrasp {
+    pub open: FingersAndThumb,
+    pub closed: FingersAndThumb,
+    /// Palm above the top face (m).
+    pub palm_height_m: f64,
+    /// Palm behind the centre, towards the robot, along the grasped width (m): the fingers
+    /// are longer than the thumb.
+    pub palm_back_m: f64,
+    /// Palm off the centre along the finger row, towards the little-finger side (m).
+    pub palm_side_m: f64,
+}
+
+/// The top grasp of configuration `object`.
+///
+/// All three close with the thumb's own pre-shape ([`WIDE_OPEN`]); the palm sits where that
+/// thumb meets the near face 1 cm above the middle of the grasp: 7.6 cm above O2's top (5.5 cm
+/// tall), 6.2 cm above O1's and O3's top and 6.7 mm further back, their grasped width being
+/// 2.75 cm narrower. The default thumb (see [`WIDE_OPEN`]) closes opposite the gap between
+/// index and middle finger, about 3 cm up the row, and came in under the fingers' push: on O1
+/// (lying) the middle and ring finger let go as the lift began and the box hung on index and
+/// thumb and toppled (blind runs: 1 of 6 placed; with this grasp 12 of 12); on O3 (standing)
+/// 3 of 6 against 6 of 6. O1's palm also sits 1.2 cm towards the ring finger: its squeeze then
+/// turns the 15.5 cm box less in the hand (placed yaw error 1.5–4.3° in 10 of 12 runs, against
+/// 7–14° centred); O3's 8.25 cm footprint is shorter than the finger row and takes no shift
+/// (±1.2 cm made its error larger).
 #[must_use]
-pub fn grasp_postures(object: v1::ObjectConfig) -> (FingersAndThumb, FingersAndThumb) {
+pub fn top_grasp(object: v1::ObjectConfig) -> TopGrasp {
+    let (open, closed) = (WIDE_OPEN, WIDE_CLOSED);
     match object {
-        v1::ObjectConfig::O2 => (WIDE_OPEN, WIDE_CLOSED),
-        _ => (OPEN, CLOSED),
+        v1::ObjectConfig::O2 => TopGrasp { open, closed, palm_height_m: 0.076, palm_back_m: 0.02, palm_side_m: 0.0 },
+        v1::ObjectConfig::O1 => TopGrasp { open, closed, palm_height_m: 0.062, palm_back_m: 0.027, palm_side_m: 0.012 },
+        _ => TopGrasp { open, closed, palm_height_m: 0.062, palm_back_m: 0.027, palm_side_m: 0.0 },
     }
 }
 
+/// The open and closed postures of the top grasp of configuration `object`.
+#[must_use]
+pub fn grasp_postures(object: v1::ObjectConfig) -> (FingersAndThumb, FingersAndThumb) {
+    let g = top_grasp(object);
+    (g.open, g.closed)
+}
+
 /// The thumb laid beside the palm, its tip bent in (joint 0 at its lower limit): for the
-/// search with the flat open hand. Opposed (as in [`OPEN`]) the thumb hangs about 10 cm
+/// search with the flat open hand. Opposed (as in [`WIDE_OPEN`]) the thumb hangs about 9 cm
 /// below the fingertips of a palm-down hand, so a descent onto a low box would put it on the
 /// table first; tucked it stays within 2 cm of the fingertips' height, beside the hand.
 pub const THUMB_TUCKED: [f64; 4] = [0.263, 0.0, 0.5, 0.5];
@@ -75,20 +109,6 @@ pub fn hand_posture(object: v1::ObjectConfig, closure: f64, tuck: f64) -> [f64; 
     }
     q
 }
-
-/// Palm height above the top face for the top grasp (m): the thumb reaches deeper than the
-/// fingers, so a low box is held higher up for both to meet its sides near their middle.
-#[must_use]
-pub fn palm_height_m(object: v1::ObjectConfig) -> f64 {
-    match object {
-        v1::ObjectConfig::O2 => 0.076,
-        _ => 0.07,
-    }
-}
-
-/// The palm sits this far behind the box's centre, towards the robot (m), along the grasped
-/// width: the fingers are longer than the thumb.
-pub const PALM_BACK_M: f64 = 0.02;
 
 /// The yaw of a footprint's long axis, taken modulo the half turn nearest `reference`.
 #[must_use]
@@ -165,9 +185,13 @@ impl HandGeometry {
     #[must_use]
     pub fn grasp_tcp(&self, top_centre: &Point3<f64>, long_yaw: f64, object: v1::ObjectConfig) -> Isometry3<f64> {
         let rot = Self::palm_rotation(long_yaw);
-        // Along the grasped width (the palm's z, horizontal) back towards the robot, and up.
+        let grasp = top_grasp(object);
+        // Along the grasped width (the palm's z, horizontal) back towards the robot, along the
+        // finger row (the palm's y, from the index towards the ring finger), and up.
         let across = rot * Vector3::z();
-        let palm_at = top_centre.coords - PALM_BACK_M * across + Vector3::new(0.0, 0.0, palm_height_m(object));
+        let row = rot * Vector3::y();
+        let palm_at = top_centre.coords - grasp.palm_back_m * across - grasp.palm_side_m * row
+            + Vector3::new(0.0, 0.0, grasp.palm_height_m);
         self.tcp_for_palm(&Isometry3::from_parts(Translation3::from(palm_at), rot))
     }
 
@@ -202,9 +226,9 @@ mod tests {
         let palm_z_in_tcp = g.tcp_in_palm.inverse_transform_vector(&Vector3::z());
         assert!(tips.iter().take(3).all(|t| t.coords.dot(&palm_z_in_tcp) > 0.05), "{tips:?}");
         let top = Point3::new(0.45, -0.11, 0.09);
-        let tcp = g.grasp_tcp(&top, std::f64::consts::FRAC_PI_2, v1::ObjectConfig::O1);
+        let tcp = g.grasp_tcp(&top, std::f64::consts::FRAC_PI_2, v1::ObjectConfig::O2);
         let palm = tcp * g.tcp_in_palm.inverse();
-        assert!((palm.translation.z - 0.16).abs() < 1e-9 && (palm.translation.x - 0.43).abs() < 1e-9);
+        assert!((palm.translation.z - 0.166).abs() < 1e-9 && (palm.translation.x - 0.43).abs() < 1e-9);
     }
 
     #[test]
@@ -237,17 +261,29 @@ mod tests {
 
     #[test]
     fn closures_interpolate_between_open_and_closed() {
-        let o1 = v1::ObjectConfig::O1;
-        assert_eq!(closure_posture(o1, 0.0), posture(OPEN.0, OPEN.1));
-        let closed = posture(CLOSED.0, CLOSED.1);
-        assert!(closure_posture(o1, 2.0).iter().zip(&closed).all(|(a, b)| (a - b).abs() < 1e-12));
-        let half = closure_posture(o1, 0.5);
-        assert!((half[1] - 0.65).abs() < 1e-12 && (half[12] - 1.15).abs() < 1e-12);
-        // O2 closes with its own thumb and lighter fingers; O3 as O1.
-        let o2 = v1::ObjectConfig::O2;
-        assert_eq!(closure_posture(o2, 0.0), posture(WIDE_OPEN.0, WIDE_OPEN.1));
-        let wide_closed = posture(WIDE_CLOSED.0, WIDE_CLOSED.1);
-        assert!(closure_posture(o2, 1.0).iter().zip(&wide_closed).all(|(a, b)| (a - b).abs() < 1e-12));
-        assert!(closure_posture(v1::ObjectConfig::O3, 1.0).iter().zip(&closed).all(|(a, b)| (a - b).abs() < 1e-12));
+        for object in [v1::ObjectConfig::O1, v1::ObjectConfig::O2, v1::ObjectConfig::O3] {
+            let g = top_grasp(object);
+            assert_eq!(closure_posture(object, 0.0), posture(g.open.0, g.open.1));
+            let closed = posture(g.closed.0, g.closed.1);
+            assert!(closure_posture(object, 2.0).iter().zip(&closed).all(|(a, b)| (a - b).abs() < 1e-12));
+            let half = closure_posture(object, 0.5);
+            assert!((half[1] - 0.45).abs() < 1e-12 && (half[12] - 1.258).abs() < 1e-12, "{half:?}");
+        }
+    }
+
+    #[test]
+    fn the_palm_goes_back_up_and_along_the_row_as_each_grasp_says() {
+        let model = Model::ur5_allegro().expect("model");
+        let g = HandGeometry::from_model(&model).expect("geometry");
+        let top = Point3::new(0.45, -0.11, 0.09);
+        // Long axis along world y: the grasped width along world x, the finger row along y.
+        for object in [v1::ObjectConfig::O1, v1::ObjectConfig::O2, v1::ObjectConfig::O3] {
+            let grasp = top_grasp(object);
+            let palm = g.grasp_tcp(&top, std::f64::consts::FRAC_PI_2, object) * g.tcp_in_palm.inverse();
+            let row = palm.rotation * Vector3::y();
+            let expected = top.coords - Vector3::new(grasp.palm_back_m, 0.0, -grasp.palm_height_m)
+                - grasp.palm_side_m * row;
+            assert!((palm.translation.vector - expected).norm() < 1e-9, "{object:?}: {palm}");
+        }
     }
 }

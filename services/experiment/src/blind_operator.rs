@@ -411,9 +411,12 @@ impl TwinOperator for BlindOperator {
             if step.is_multiple_of(per_cycle * 62) && tracing::enabled!(target: "blind_operator", tracing::Level::DEBUG)
             {
                 let target = cmds.arm.target_pose.as_ref().and_then(|p| convert::to_isometry(p).ok()).map(|t| base * t);
+                // The ground truth, for the reader of the trace only (the operator never sees it).
+                let truth = twin.ground_truth().object_pose;
+                let (_, _, true_yaw) = truth.rotation.euler_angles();
                 tracing::debug!(
                     target: "blind_operator",
-                    "t {time_s:.2} phase {} stage {:?} hand {:.3?} tips z {:.3?} target {:.3?} forces {:.2?} ik failures {} joint move {}",
+                    "t {time_s:.2} phase {} stage {:?} hand {:.3?} tips z {:.3?} target {:.3?} forces {:.2?} ik failures {} joint move {} | box at {:.3?} yaw {:.1}°",
                     state.phase,
                     self.pilot.stage(),
                     hand_pose.translation.vector.as_slice(),
@@ -421,7 +424,9 @@ impl TwinOperator for BlindOperator {
                     target.map(|t| t.translation.vector),
                     self.forces.normal_force_n,
                     self.counters.ik_failures,
-                    self.joint_goal.is_some()
+                    self.joint_goal.is_some(),
+                    truth.translation.vector.as_slice(),
+                    true_yaw.to_degrees()
                 );
             }
             if cmds.arm.enable

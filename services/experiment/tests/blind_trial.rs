@@ -3,9 +3,8 @@
 //! hand's PD law. Each trial must go through every phase, the operator must have touched the
 //! object enough for a mesh and offered a pose estimate at the end of phase 2, and the
 //! protocol must have scored it. Simulated time only (no wall-clock bound). Placing every
-//! object is not asserted (the `paper` schedule's figures are the report's): at seed 3, O2 is
-//! placed and O1 and O3 topple in phase 3; O3's estimated yaw is the start base's (its mesh's
-//! is beyond what the base allows), which the result says.
+//! object is not asserted (the `paper` schedule's figures are the report's): at seed 3 all
+//! three are placed (1.5, 1.7 and 1.8 cm from the marker; O3 turned 12.7° off it).
 
 use teleop_autopilot::AutopilotConfig;
 use teleop_experiment::Schedule;

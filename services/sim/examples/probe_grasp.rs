@@ -65,7 +65,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 dz.push(m.round());
             }
             println!(
-                "t {:.2} {:?} box dz {:+.4} at ({:.3},{:.3},{:.3}) stop {:?} F {:.0}\n   hand {:?}\n   tips rel box (mm) z {:?} x {:?}\n   tactile max|dz| {:?}",
+                "t {:.2} {:?} box dz {:+.4} at ({:.3},{:.3},{:.3}) stop {:?} F {:.0}\n   hand {:?}\n   tips rel box (mm) z {:?} x {:?} y {:?}\n   tactile max|dz| {:?}",
                 twin.time_s(),
                 phase,
                 gt.object_pose.translation.z - z0,
@@ -80,6 +80,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .collect::<Vec<_>>(),
                 tips.iter()
                     .map(|p| ((p.translation.x - gt.object_pose.translation.x) * 1000.0).round())
+                    .collect::<Vec<_>>(),
+                tips.iter()
+                    .map(|p| ((p.translation.y - gt.object_pose.translation.y) * 1000.0).round())
                     .collect::<Vec<_>>(),
                 dz
             );
