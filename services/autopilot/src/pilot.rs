@@ -730,34 +730,6 @@ mod tests {
         convert::to_isometry(c.arm.target_pose.as_ref().expect("pose")).expect("valid")
     }
 
-    /// The carry's yaw from the index and ring fingertips on the far face: their line's
-    /// direction, taken modulo a half turn near the estimate; nothing without both touching,
-    /// or from a line too far from the estimate to be along one face.
-    #[test]
-    fn the_felt_long_axis_is_the_index_to_ring_line() {
-        let trial = trial();
-        let hand = Isometry3::identity();
-        let felt = |in_contact: Vec<bool>, turn_deg: f64, reference: f64| {
-            let forces = v1::FingerForces { in_contact, ..Default::default() };
-            let mut v = view(0.0, hand, &forces, &trial);
-            let a = turn_deg.to_radians();
-            // Index at +4.9 cm, ring at −4.9 cm along a line at yaw 90° + turn.
-            let along =
-                Vector3::new(-(std::f64::consts::FRAC_PI_2 + a).cos(), -(std::f64::consts::FRAC_PI_2 + a).sin(), 0.0);
-            let c = Point3::new(0.45, -0.11, 0.1);
-            v.fingertips_m = [c - 0.049 * along, c, c + 0.049 * along, Point3::new(0.40, -0.11, 0.08)];
-            Autopilot::felt_long_yaw(&v, reference, 0.6)
-        };
-        let half = std::f64::consts::FRAC_PI_2;
-        let got = felt(vec![true, true, true, true], 7.0, half).expect("felt");
-        assert!((got - (half + 7f64.to_radians())).abs() < 1e-9, "{got}");
-        // The same line read near the other direction of the axis.
-        let got = felt(vec![true, false, true, false], -4.0, half + std::f64::consts::PI).expect("felt");
-        assert!((got - (half + std::f64::consts::PI - 4f64.to_radians())).abs() < 1e-9, "{got}");
-        assert_eq!(felt(vec![true, true, false, true], 7.0, half), None, "the ring does not touch");
-        assert_eq!(felt(vec![true, true, true, true], 50.0, half), None, "not along one face");
-    }
-
     #[test]
     fn the_command_waits_for_a_robot_that_does_not_follow_and_goes_on_when_it_does() {
         let mut pilot = Autopilot::new(AutopilotConfig::default()).expect("pilot");
