@@ -66,10 +66,6 @@ pub struct AutopilotConfig {
     /// (m): the open thumb hangs about 10 cm below the palm.
     pub turn_in_place_rad: f64,
     pub thumb_hang_m: f64,
-    /// In the closed grasp, the long axis the fingers feel on the box's far face replaces the
-    /// estimate's for the carry's turn when the two are at most this far apart (rad); further,
-    /// the fingers are taken to be on something else than one face.
-    pub max_felt_turn_rad: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -95,7 +91,6 @@ impl Default for AutopilotConfig {
             start_base_clearance_m: 0.005,
             turn_in_place_rad: 0.1,
             thumb_hang_m: 0.10,
-            max_felt_turn_rad: 0.6,
         }
     }
 }
@@ -107,21 +102,8 @@ pub enum Stage {
     Searching,
     Touched,
     Probing,
-    /// Phase 3 up to the closed grasp: approach, grasp at the estimate, close, settle.
-    Gripping,
-    /// Phase 3 from the closed grasp: lift, carry, align, place, release, retreat.
     Placing,
     Finished,
-}
-
-/// What the carry needs from the grasp that started phase 3.
-#[derive(Debug, Clone, Copy)]
-struct Grasped {
-    /// The hand frame at the grasp.
-    grasp: Isometry3<f64>,
-    /// The estimated top face centre and long-axis yaw the grasp was planned on.
-    top: Point3<f64>,
-    yaw: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -157,9 +139,6 @@ pub struct Autopilot {
     search_floor: Option<Isometry3<f64>>,
     /// The start base's long axis (the marker's), from the first touch on.
     base_yaw: Option<f64>,
-    grasped: Option<Grasped>,
-    /// The box's long-axis yaw the fingers felt in the closed grasp (for the trace and tests).
-    felt_yaw: Option<f64>,
 }
 
 fn waypoint(pose: Isometry3<f64>, closure: f64, speed_m_s: f64) -> Waypoint {
@@ -206,8 +185,6 @@ impl Autopilot {
             trial_id: String::new(),
             search_floor: None,
             base_yaw: None,
-            grasped: None,
-            felt_yaw: None,
         })
     }
 
@@ -237,14 +214,6 @@ impl Autopilot {
         self.trial_id.clear();
         self.search_floor = None;
         self.base_yaw = None;
-        self.grasped = None;
-        self.felt_yaw = None;
-    }
-
-    /// The box's long-axis yaw the fingers felt in this trial's closed grasp, if they felt one.
-    #[must_use]
-    pub fn felt_yaw(&self) -> Option<f64> {
-        self.felt_yaw
     }
 
     /// The marker's footprint: (length along its long axis, width, long axis yaw).
@@ -460,8 +429,7 @@ impl Autopilot {
         Some(e)
     }
 
-    /// Phase 3 up to the closed grasp: approach, grasp at the estimate, close and let the
-    /// squeeze settle; [`Self::plan_carry`] goes on from there.
+    /// Phase 3: grasp at the estimate, carry, align, place, release, retreat.
     fn plan_place(&mut self, view: &OperatorView<'_>, est: &v1::PoseEstimate) -> Result<(), AutopilotError> {
         let b = self.belief.ok_or_else(|| AutopilotError::View("no touch before phase 3".into()))?;
         let pose = est
@@ -469,58 +437,18 @@ impl Autopilot {
             .as_ref()
             .and_then(|p| convert::to_isometry(p).ok())
             .ok_or_else(|| AutopilotError::View("estimate without a pose".into()))?;
+        let (_, _, target_yaw, target) = Self::marker(view)?;
         let yaw = crate::grasp::unwrap_half_turn(yaw_of(&pose), b.long_yaw);
         let top = Point3::new(pose.translation.x, pose.translation.y, b.top_z);
         let object = Self::object(view);
         let g = self.hand.grasp_tcp(&top, yaw, object);
         let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
-        let careful = self.cfg.careful_speed_m_s;
+        let (travel, careful) = (self.cfg.travel_speed_m_s, self.cfg.careful_speed_m_s);
         self.approach(&current, &g);
         self.queue.push_back(waypoint(g, 0.0, careful));
         let mut close = waypoint(g, 1.0, careful);
         close.dwell_s = self.cfg.settle_s;
         self.queue.push_back(close);
-        self.grasped = Some(Grasped { grasp: g, top, yaw });
-        self.felt_yaw = None;
-        self.stage = Stage::Gripping;
-        Ok(())
-    }
-
-    /// The box's long-axis yaw as the fingers on its far face feel it: the line through the
-    /// index and ring fingertips, both touching, runs along that face. It holds the
-    /// estimate's own yaw error and any turn the squeeze gave the box on the table. Felt in the
-    /// closed grasp before the lift: a box swinging in the hand as it leaves the table (O2 by
-    /// up to 30°) swings back as it is set down, and undoing that turn left O2 22° off in 3 of
-    /// 4 runs. Not with the middle finger: on O3's 8.25 cm face the index finger ends on the
-    /// face's edge and the box is still turning under the squeeze at the end of the close, and
-    /// the index–middle line put it 30–36° off in 2 of 4 runs. None unless both touch, or
-    /// with a line further than `max_rad` from `reference`.
-    fn felt_long_yaw(view: &OperatorView<'_>, reference: f64, max_rad: f64) -> Option<f64> {
-        let (index, ring) = (0, 2);
-        if !(view.touching(index) && view.touching(ring)) {
-            return None;
-        }
-        let d = view.fingertips_m[ring].xy() - view.fingertips_m[index].xy();
-        if d.norm() < 0.05 {
-            return None;
-        }
-        let felt = crate::grasp::unwrap_half_turn(d.y.atan2(d.x), reference);
-        ((felt - reference).abs() <= max_rad).then_some(felt)
-    }
-
-    /// Phase 3 from the closed grasp: lift, carry the box to the marker turning its long axis
-    /// (as the fingers feel it now, else as estimated) onto the marker's, place, release,
-    /// retreat.
-    fn plan_carry(&mut self, view: &OperatorView<'_>) -> Result<(), AutopilotError> {
-        let b = self.belief.ok_or_else(|| AutopilotError::View("no touch before phase 3".into()))?;
-        let Grasped { grasp: g, top, yaw: estimated } =
-            self.grasped.ok_or_else(|| AutopilotError::View("no grasp before the carry".into()))?;
-        let (_, _, target_yaw, target) = Self::marker(view)?;
-        let felt = Self::felt_long_yaw(view, estimated, self.cfg.max_felt_turn_rad);
-        self.felt_yaw = felt;
-        let yaw = felt.unwrap_or(estimated);
-        let travel = self.cfg.travel_speed_m_s;
-        let careful = self.cfg.careful_speed_m_s;
         let lift = raised(&g, self.cfg.lift_m);
         self.queue.push_back(waypoint(lift, 1.0, careful));
         // The box's motion from where it is believed to be to the marker, turning its long
@@ -621,7 +549,6 @@ impl Autopilot {
                     self.estimate = Some(e);
                 }
             }
-            (v1::TrialPhase::PickPlace, Stage::Gripping) if self.queue.is_empty() => self.plan_carry(view)?,
             (v1::TrialPhase::PickPlace, Stage::Placing) if self.queue.is_empty() => self.stage = Stage::Finished,
             _ => {}
         }

@@ -416,7 +416,7 @@ impl TwinOperator for BlindOperator {
                 let (_, _, true_yaw) = truth.rotation.euler_angles();
                 tracing::debug!(
                     target: "blind_operator",
-                    "t {time_s:.2} phase {} stage {:?} hand {:.3?} tips z {:.3?} target {:.3?} forces {:.2?} ik failures {} joint move {} felt yaw {:?} | box at {:.3?} yaw {:.1}°",
+                    "t {time_s:.2} phase {} stage {:?} hand {:.3?} tips z {:.3?} target {:.3?} forces {:.2?} ik failures {} joint move {} | box at {:.3?} yaw {:.1}°",
                     state.phase,
                     self.pilot.stage(),
                     hand_pose.translation.vector.as_slice(),
@@ -425,7 +425,6 @@ impl TwinOperator for BlindOperator {
                     self.forces.normal_force_n,
                     self.counters.ik_failures,
                     self.joint_goal.is_some(),
-                    self.pilot.felt_yaw().map(f64::to_degrees),
                     truth.translation.vector.as_slice(),
                     true_yaw.to_degrees()
                 );
