@@ -187,7 +187,7 @@ impl HandGeometry {
         let rot = Self::palm_rotation(long_yaw);
         let grasp = top_grasp(object);
         // Along the grasped width (the palm's z, horizontal) back towards the robot, along the
-        // finger row (the palm's y, from the index towards the ring finger), and up.
+        // finger row (the palm's y points from the ring finger towards the index), and up.
         let across = rot * Vector3::z();
         let row = rot * Vector3::y();
         let palm_at = top_centre.coords - grasp.palm_back_m * across - grasp.palm_side_m * row
