@@ -281,8 +281,8 @@ mod tests {
             let grasp = top_grasp(object);
             let palm = g.grasp_tcp(&top, std::f64::consts::FRAC_PI_2, object) * g.tcp_in_palm.inverse();
             let row = palm.rotation * Vector3::y();
-            let expected = top.coords - Vector3::new(grasp.palm_back_m, 0.0, -grasp.palm_height_m)
-                - grasp.palm_side_m * row;
+            let expected =
+                top.coords - Vector3::new(grasp.palm_back_m, 0.0, -grasp.palm_height_m) - grasp.palm_side_m * row;
             assert!((palm.translation.vector - expected).norm() < 1e-9, "{object:?}: {palm}");
         }
     }
