@@ -234,9 +234,9 @@ pub fn estimate_box(
     // clustered contacts: O3's 15 in a band below its small top leave a rounded blob, every
     // vertex of it "confident"): the base's axis stands in, and the estimate says so. The
     // centre stays the mesh's (its walls' midpoints are symmetric about it either way).
-    let mesh_yaw = wrap(long.y.atan2(long.x), known.base_yaw);
-    let yaw_from_base = (mesh_yaw - known.base_yaw).abs() > known.max_turn_rad;
-    let yaw = if yaw_from_base { known.base_yaw } else { long.y.atan2(long.x) };
+    let fitted_yaw = long.y.atan2(long.x);
+    let yaw_from_base = (wrap(fitted_yaw, known.base_yaw) - known.base_yaw).abs() > known.max_turn_rad;
+    let yaw = if yaw_from_base { known.base_yaw } else { fitted_yaw };
     let pose = Isometry3::from_parts(
         Translation3::new(centre.x, centre.y, 0.0),
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
