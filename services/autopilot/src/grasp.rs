@@ -174,6 +174,21 @@ impl HandGeometry {
             * Self::palm_rotation(std::f64::consts::FRAC_PI_2)
     }
 
+    /// The open hand with its palm (and the fingertips' pads) facing along `facing` and the
+    /// fingers pointing along `fingers` (two perpendicular horizontal directions): the palm
+    /// upright, the finger row vertical. The posture that feels a vertical face with the
+    /// pads, where the fingertips' taxels are (the end of a straight finger carries none),
+    /// reached from the palm-down grasp by rolling the wrist about the fingers' axis. (Fingers
+    /// pointing down, the other upright posture, turns the wrist through the arm's
+    /// self-collision margin from the grasp's.)
+    #[must_use]
+    pub fn facing_rotation(facing: &Vector3<f64>, fingers: &Vector3<f64>) -> UnitQuaternion<f64> {
+        let x = facing.normalize();
+        let z = (fingers - x * fingers.dot(&x)).normalize();
+        let m = Matrix3::from_columns(&[x, z.cross(&x), z]);
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m))
+    }
+
     /// The hand frame's world pose for the palm at `palm`.
     #[must_use]
     pub fn tcp_for_palm(&self, palm: &Isometry3<f64>) -> Isometry3<f64> {
@@ -229,6 +244,19 @@ mod tests {
         let tcp = g.grasp_tcp(&top, std::f64::consts::FRAC_PI_2, v1::ObjectConfig::O2);
         let palm = tcp * g.tcp_in_palm.inverse();
         assert!((palm.translation.z - 0.166).abs() < 1e-9 && (palm.translation.x - 0.43).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_facing_posture_turns_the_pads_to_the_face() {
+        let facing = Vector3::new(0.0, 1.0, 0.0);
+        let fingers = Vector3::new(0.7, 0.0, -0.7);
+        let rot = HandGeometry::facing_rotation(&facing, &fingers);
+        assert!(((rot * Vector3::x()) - facing).norm() < 1e-12, "palm x along the facing");
+        assert!(((rot * Vector3::z()) - fingers.normalize()).norm() < 1e-12, "palm z along the fingers");
+        assert!((rot.to_rotation_matrix().matrix().determinant() - 1.0).abs() < 1e-12);
+        // A finger direction not perpendicular to the facing keeps only its perpendicular part.
+        let rot2 = HandGeometry::facing_rotation(&facing, &(fingers + facing * 0.3));
+        assert!(rot2.angle_to(&rot) < 1e-12);
     }
 
     #[test]

@@ -2,9 +2,11 @@
 //!
 //! - phase 1 (explore): turn the open hand palm down over the red hemisphere and lower it
 //!   until a finger feels a touch; the touching fingertip's height is the top face's;
-//! - phase 2 (refine): grasp closures along the object's long axis, the next one where the
-//!   mesh variance is highest ([`crate::probe`]), re-centred on the mesh's estimate after
-//!   each, while the countdown leaves time for another;
+//! - phase 2 (refine): a grasp closure at the middle of the object's long axis; for a box
+//!   longer than the finger row (O1, O2) its two end faces felt with the pads of the open
+//!   hand ([`Autopilot::plan_end_touch`]); then closures along the axis, the next one where
+//!   the mesh variance is highest ([`crate::probe`]), re-centred on the mesh's estimate
+//!   after each, while the countdown leaves time for another;
 //! - at the start of phase 3: the pose estimate from the mesh ([`crate::mesh_pose`]), offered
 //!   to the protocol; then the top grasp at the estimate, lift, carry to the target while
 //!   turning the long axis onto the marker's, lower to the table, release and retreat.
@@ -66,6 +68,26 @@ pub struct AutopilotConfig {
     /// (m): the open thumb hangs about 10 cm below the palm.
     pub turn_in_place_rad: f64,
     pub thumb_hang_m: f64,
+    /// The end touches of phase 2 (see [`Autopilot::plan_end_touch`]): made for footprints
+    /// at least this long (m), whose ends the grasp closures' finger row cannot reach, each
+    /// only with this much of the countdown left (s).
+    pub end_touch_min_length_m: f64,
+    pub end_touch_time_s: f64,
+    /// The pads start this far from where the end face is expected, and the slow guarded
+    /// motion towards it gives up this far past it (m).
+    pub end_touch_standoff_m: f64,
+    pub end_touch_overreach_m: f64,
+    pub end_touch_speed_m_s: f64,
+    /// How far below the top face the pads touch (m), at most this fraction of the height
+    /// (the base's raised edge stands around the foot of the box).
+    pub end_touch_depth_m: f64,
+    pub end_touch_max_depth_fraction: f64,
+    /// The end touch's fingers point this far off straight down, away from the robot, and
+    /// lean this far towards the end (rad).
+    pub end_touch_finger_tilt_rad: f64,
+    pub end_touch_finger_lean_rad: f64,
+    /// The lowest fingertip goes over the end this high above the top face (m).
+    pub end_touch_clearance_m: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -91,6 +113,16 @@ impl Default for AutopilotConfig {
             start_base_clearance_m: 0.005,
             turn_in_place_rad: 0.1,
             thumb_hang_m: 0.10,
+            end_touch_min_length_m: 0.12,
+            end_touch_time_s: 6.0,
+            end_touch_standoff_m: 0.015,
+            end_touch_overreach_m: 0.012,
+            end_touch_speed_m_s: 0.02,
+            end_touch_depth_m: 0.025,
+            end_touch_max_depth_fraction: 0.3,
+            end_touch_finger_tilt_rad: 45f64.to_radians(),
+            end_touch_finger_lean_rad: 20f64.to_radians(),
+            end_touch_clearance_m: 0.03,
         }
     }
 }
@@ -132,6 +164,8 @@ pub struct Autopilot {
     last_time_s: Option<f64>,
     belief: Option<Belief>,
     tried: Vec<f64>,
+    /// The ends touched in phase 2 (+1: the end along the long axis, -1: the other).
+    ends_tried: Vec<f64>,
     top_z: Option<f64>,
     estimate: Option<v1::PoseEstimate>,
     estimate_sent: bool,
@@ -179,6 +213,7 @@ impl Autopilot {
             last_time_s: None,
             belief: None,
             tried: Vec::new(),
+            ends_tried: Vec::new(),
             top_z: None,
             estimate: None,
             estimate_sent: false,
@@ -208,6 +243,7 @@ impl Autopilot {
         self.last_time_s = None;
         self.belief = None;
         self.tried.clear();
+        self.ends_tried.clear();
         self.top_z = None;
         self.estimate = None;
         self.estimate_sent = false;
@@ -382,13 +418,41 @@ impl Autopilot {
         self.queue.push_back(untucked(hover, travel));
     }
 
-    /// Phase 2: the next grasp closure, if the countdown leaves time for it.
+    /// Phase 2: the next probe, if the countdown leaves time for it. After the first grasp
+    /// closure (the long sides near the middle: the axis, the centre across it), a long box's
+    /// two ends are touched, the nearer first: the closures' finger row does not reach them,
+    /// and without them the mesh runs on past the ends by up to 6 cm, so the middle of its
+    /// extent was 1-2 cm off along the axis in most O1 and O2 trials. Then more closures, the
+    /// most uncertain first.
     fn plan_probe(&mut self, view: &OperatorView<'_>) {
         let Some(b) = self.belief else { return };
-        if view.trial.phase_remaining_s < self.cfg.probe_time_s {
+        let remaining = view.trial.phase_remaining_s;
+        if !self.tried.is_empty()
+            && b.length_m >= self.cfg.end_touch_min_length_m
+            && remaining >= self.cfg.end_touch_time_s
+            && let Ok((c, _)) = Self::hemisphere(view)
+        {
+            let here = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose).translation.vector.xy();
+            let long = self.base_axis(&b).1;
+            let end_at = |sign: f64| (c.coords.xy() + long.xy() * (sign * 0.5 * b.length_m) - here).norm();
+            let next = [1.0, -1.0]
+                .into_iter()
+                .filter(|s| !self.ends_tried.contains(s))
+                .min_by(|a, b| end_at(*a).total_cmp(&end_at(*b)));
+            if let Some(sign) = next {
+                self.ends_tried.push(sign);
+                self.plan_end_touch(view, &b, c, sign);
+                return;
+            }
+        }
+        if remaining < self.cfg.probe_time_s {
             return;
         }
-        let Some(p) = probe::next_probe(&b, view.mesh, &self.tried) else { return };
+        // The first closure is at the middle (its finger row spans most of the long sides,
+        // and gives the axis and the centre across it); the next ones where the mesh is the
+        // most uncertain.
+        let mesh = if self.tried.is_empty() { None } else { view.mesh };
+        let Some(p) = probe::next_probe(&b, mesh, &self.tried) else { return };
         self.tried.push(probe::fraction_of(&b, &p));
         let g = self.hand.grasp_tcp(&b.top_at(p.offset_m), b.long_yaw, Self::object(view));
         let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
@@ -399,6 +463,88 @@ impl Autopilot {
         close.until_grip = true;
         self.queue.push_back(close);
         self.queue.push_back(waypoint(g, 0.0, self.cfg.careful_speed_m_s));
+    }
+
+    /// The start base's long axis (the marker's), its yaw and direction: the box lies along
+    /// it within the base pocket's play. The belief's axis can be far off it after the first
+    /// closure (O1, seed 1: 14° after one closure near an end).
+    fn base_axis(&self, b: &Belief) -> (f64, Vector3<f64>) {
+        let yaw = self.base_yaw.unwrap_or(b.long_yaw);
+        (yaw, Vector3::new(yaw.cos(), yaw.sin(), 0.0))
+    }
+
+    /// Phase 2: an end face felt with the pads of the open hand, its palm turned to face the
+    /// end ([`HandGeometry::facing_rotation`]) beside it, moving slowly along
+    /// the long axis towards it until a finger feels it. Where the end is expected comes from
+    /// the red hemisphere's centre and the start base's axis (the marker's footprint centred
+    /// there), not the mesh, whose ends are what is not known yet; the pads stop on the first
+    /// touch and back off, so the box is not pushed.
+    fn plan_end_touch(&mut self, view: &OperatorView<'_>, b: &Belief, centre: Point3<f64>, sign: f64) {
+        let (long_yaw, long) = self.base_axis(b);
+        let face = centre.coords + long * (sign * 0.5 * b.length_m);
+        let height = view.trial.target_height_m;
+        let depth = if height.is_finite() && height > 0.0 {
+            self.cfg.end_touch_depth_m.min(self.cfg.end_touch_max_depth_fraction * height)
+        } else {
+            self.cfg.end_touch_depth_m
+        };
+        let facing = -sign * long;
+        // The fingers point down, tilted away from the robot as the grasp's point (across the
+        // axis), the palm facing the end; the lowest fingertip is the one that feels. Straight
+        // down, or level with the palm rolled onto its side, the arm's streaming IK met its
+        // self-collision margin on the way from the grasp, and the joint-space recovery swept
+        // the hand onto the table (O1, seed 1; `end_touch_scan`-style checks from the grasp
+        // pose: 30° and 45° off the vertical reach both ends, 0°, 90° and the tilt towards
+        // the robot do not).
+        // They also lean towards the end, so the fingertip meets it before the rest of the
+        // finger does: a straight finger parallel to the face met it along its last link, and
+        // the skin, whose taxels are at the tip, felt nothing (O1, seed 1: the ring finger
+        // was held back 1.1 cm by the face with no force rendered).
+        let out = HandGeometry::palm_rotation(long_yaw) * Vector3::z();
+        let (s, c) = self.cfg.end_touch_finger_tilt_rad.sin_cos();
+        let down = out * s - Vector3::z() * c;
+        let (s, c) = self.cfg.end_touch_finger_lean_rad.sin_cos();
+        let rot = HandGeometry::facing_rotation(&(facing * c - down * s), &(down * c + facing * s));
+        let lowest = (0..3)
+            .min_by(|a, c| {
+                (rot * self.hand.open_tips_in_tcp[*a]).z.total_cmp(&(rot * self.hand.open_tips_in_tcp[*c]).z)
+            })
+            .unwrap_or(2);
+        let fingers = [lowest];
+        let tips_z = b.top_z - depth;
+        let standoff = self.cfg.tip_radius_m + self.cfg.end_touch_standoff_m;
+        let at = |d: f64, z: f64| {
+            let p = face - facing * d;
+            self.hand.tcp_for_tips(&Point3::new(p.x, p.y, z), rot, &fingers)
+        };
+        let start = at(standoff, tips_z);
+        let above = at(standoff, b.top_z + self.cfg.end_touch_clearance_m);
+        let goal = at(self.cfg.tip_radius_m - self.cfg.end_touch_overreach_m, tips_z);
+        let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
+        let travel = self.cfg.travel_speed_m_s;
+        // Open where the hand is, straight up (the fingers may be around the box) to the height
+        // the upright hand's fingertips clear the top at, palm down there, then over the end
+        // while turning upright, and down beside it. From one end to the other the hand turns
+        // through palm down: the direct half turn about the fingers went through the palm
+        // facing the robot, where the streaming IK took the wrist's other branch, and the
+        // next grasp's descent met the self-collision margin (O1, seed 1).
+        let up_at = Translation3::new(
+            current.translation.x,
+            current.translation.y,
+            current.translation.z.max(above.translation.z),
+        );
+        let up = Isometry3::from_parts(up_at, current.rotation);
+        let level = Isometry3::from_parts(up_at, HandGeometry::palm_rotation(long_yaw));
+        self.queue.push_back(waypoint(current, 0.0, travel));
+        self.queue.push_back(flat(up, travel));
+        self.queue.push_back(flat(level, travel));
+        self.queue.push_back(flat(above, travel));
+        self.queue.push_back(flat(start, travel));
+        let mut feel = flat(goal, self.cfg.end_touch_speed_m_s);
+        feel.until_touch = true;
+        self.queue.push_back(feel);
+        self.queue.push_back(flat(start, self.cfg.careful_speed_m_s));
+        self.queue.push_back(flat(above, travel));
     }
 
     /// The estimate at the end of phase 2: the mesh's, else the belief probing left.
@@ -675,6 +821,82 @@ mod tests {
         // The robot catches up: the command moves on towards the search.
         let c = pilot.step(&view(3.002, last, &forces, &trial)).expect("step");
         assert!((commanded(&c).translation.vector - last.translation.vector).norm() > 1e-5);
+    }
+
+    /// O1's trial in phase 2 after the first touch and one closure at the middle.
+    fn pilot_after_one_closure(
+        object: v1::ObjectConfig,
+        footprint: (f64, f64),
+        height: f64,
+    ) -> (Autopilot, v1::TrialState) {
+        let mut pilot = Autopilot::new(AutopilotConfig::default()).expect("pilot");
+        let trial = v1::TrialState {
+            object: object as i32,
+            phase: v1::TrialPhase::Refine as i32,
+            phase_remaining_s: 15.0,
+            target_footprint_m: Some(v1::Vector3 { x: footprint.0, y: footprint.1, z: 0.0 }),
+            target_height_m: height,
+            ..trial()
+        };
+        let long_yaw = std::f64::consts::FRAC_PI_2;
+        // The belief's axis is off the base's (one closure's mesh): the ends are sought along
+        // the base's.
+        pilot.belief = Some(Belief {
+            centre_xy: [0.44, -0.12],
+            long_yaw: long_yaw + 0.2,
+            top_z: 0.01 + height,
+            length_m: footprint.0,
+            width_m: footprint.1,
+        });
+        pilot.base_yaw = Some(long_yaw);
+        pilot.tried.push(0.0);
+        pilot.stage = Stage::Probing;
+        let hand = Isometry3::from_parts(Translation3::new(0.37, -0.11, 0.2), HandGeometry::palm_rotation(long_yaw));
+        pilot.mover = Some(Mover::new(hand));
+        (pilot, trial)
+    }
+
+    #[test]
+    fn a_long_box_s_two_ends_are_felt_after_the_first_closure_then_closures_go_on() {
+        let (mut pilot, trial) = pilot_after_one_closure(v1::ObjectConfig::O1, (0.155, 0.055), 0.0825);
+        let forces = v1::FingerForces::default();
+        let hand = pilot.mover.as_ref().expect("mover").pose;
+        let mut felt = Vec::new();
+        for _ in 0..2 {
+            pilot.queue.clear();
+            pilot.plan_probe(&view(0.0, hand, &forces, &trial));
+            let feel = pilot.queue.iter().find(|w| w.until_touch).expect("a guarded motion");
+            // The pads face along the base's axis, the lowest fingertip goes from beside the
+            // expected end to past it, below the top and above the base's edge.
+            let facing = feel.pose.rotation * Vector3::x();
+            assert!((facing.y.abs() - 20f64.to_radians().cos()).abs() < 1e-9, "{facing}");
+            let tips: Vec<Point3<f64>> = pilot.hand.open_tips_in_tcp.iter().take(3).map(|t| feel.pose * t).collect();
+            let lowest = tips.iter().min_by(|a, b| a.z.total_cmp(&b.z)).expect("tips");
+            assert!((lowest.x - 0.45).abs() < 1e-9, "{lowest}");
+            let face_y = -0.11 + facing.y.signum() * -0.0775;
+            let past = (lowest.y - face_y) * facing.y.signum();
+            assert!((past - (0.012 - 0.012)).abs() < 1e-9, "the pad goes 1.2 cm past the face: {past}");
+            assert!((lowest.z - (0.0925 - 0.0248)).abs() < 1e-3, "{lowest}");
+            felt.push(facing.y.signum());
+            assert!(pilot.queue.iter().all(|w| w.closure == 0.0 && w.tuck == Some(1.0) || w.tuck.is_none()));
+        }
+        assert_eq!(felt.len(), 2);
+        assert!(felt[0] != felt[1], "both ends: {felt:?}");
+        // Then closures again.
+        pilot.queue.clear();
+        pilot.plan_probe(&view(0.0, hand, &forces, &trial));
+        assert!(!pilot.queue.is_empty() && pilot.queue.iter().all(|w| !w.until_touch));
+        assert_eq!(pilot.tried.len(), 2);
+    }
+
+    #[test]
+    fn a_short_box_is_not_felt_at_its_ends() {
+        let (mut pilot, trial) = pilot_after_one_closure(v1::ObjectConfig::O3, (0.0825, 0.055), 0.155);
+        let forces = v1::FingerForces::default();
+        let hand = pilot.mover.as_ref().expect("mover").pose;
+        pilot.plan_probe(&view(0.0, hand, &forces, &trial));
+        assert!(!pilot.queue.is_empty() && pilot.queue.iter().all(|w| !w.until_touch));
+        assert!(pilot.ends_tried.is_empty());
     }
 
     #[test]

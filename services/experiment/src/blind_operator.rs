@@ -416,13 +416,15 @@ impl TwinOperator for BlindOperator {
                 let (_, _, true_yaw) = truth.rotation.euler_angles();
                 tracing::debug!(
                     target: "blind_operator",
-                    "t {time_s:.2} phase {} stage {:?} hand {:.3?} tips z {:.3?} target {:.3?} forces {:.2?} ik failures {} joint move {} | box at {:.3?} yaw {:.1}°",
+                    "t {time_s:.2} phase {} stage {:?} hand {:.3?} tips {:.3?} target {:.3?} forces {:.2?} touching {:?} q {:.3?} ik failures {} joint move {} | box at {:.3?} yaw {:.1}°",
                     state.phase,
                     self.pilot.stage(),
                     hand_pose.translation.vector.as_slice(),
-                    fingertips.map(|p| p.z),
+                    fingertips.map(|p| [p.x, p.y, p.z]),
                     target.map(|t| t.translation.vector),
                     self.forces.normal_force_n,
+                    self.forces.in_contact,
+                    arm.q_rad,
                     self.counters.ik_failures,
                     self.joint_goal.is_some(),
                     truth.translation.vector.as_slice(),
