@@ -4,7 +4,7 @@
 //!   until a finger feels a touch; the touching fingertip's height is the top face's;
 //! - phase 2 (refine): a grasp closure at the middle of the object's long axis; for a box
 //!   longer than the finger row (O1, O2) its two end faces felt with the pads of the open
-//!   hand ([`Autopilot::plan_end_touch`]); then closures along the axis, the next one where
+//!   hand (`Autopilot::plan_end_touch`); then closures along the axis, the next one where
 //!   the mesh variance is highest ([`crate::probe`]), re-centred on the mesh's estimate
 //!   after each, while the countdown leaves time for another;
 //! - at the start of phase 3: the pose estimate from the mesh ([`crate::mesh_pose`]), offered
@@ -68,7 +68,7 @@ pub struct AutopilotConfig {
     /// (m): the open thumb hangs about 10 cm below the palm.
     pub turn_in_place_rad: f64,
     pub thumb_hang_m: f64,
-    /// The end touches of phase 2 (see [`Autopilot::plan_end_touch`]): made for footprints
+    /// The end touches of phase 2 (see `Autopilot::plan_end_touch`): made for footprints
     /// at least this long (m), whose ends the grasp closures' finger row cannot reach, each
     /// only with this much of the countdown left (s).
     pub end_touch_min_length_m: f64,
