@@ -51,6 +51,9 @@ pub struct TopGrasp {
     pub palm_back_m: f64,
     /// Palm off the centre along the finger row, towards the little-finger side (m).
     pub palm_side_m: f64,
+    /// Index and ring finger turned about their own axes (joint 0) by this much towards the
+    /// middle finger (rad): their flexing tips then close nearer it.
+    pub spread_in_rad: f64,
 }
 
 /// The top grasp of configuration `object`.
@@ -65,14 +68,24 @@ pub struct TopGrasp {
 /// 3 of 6 against 6 of 6. O1's palm also sits 1.2 cm towards the ring finger: its squeeze then
 /// turns the 15.5 cm box less in the hand (placed yaw error 1.5–4.3° in 10 of 12 runs, against
 /// 7–14° centred); O3's 8.25 cm footprint is shorter than the finger row and takes no shift
-/// (±1.2 cm made its error larger).
+/// (±1.2 cm made its error larger). O3's index and ring finger also turn 0.3 rad towards the
+/// middle finger (joint 0; the flexing tips close 1.8 cm nearer it): straight, they closed
+/// beyond the ends of its 8.25 cm far face, the box was held between middle finger and thumb
+/// and the squeeze turned it (placed yaw error 8.6–11.2° in 6 blind runs); with the turn
+/// 0.2–3.3° in 6, but the box sits 1.8 cm towards the index in the hand and the opening
+/// fingers push it 1.7 cm further, so it is placed 3.6–4.6 cm off (against 1.4–2.6); 0.2 rad
+/// changed nothing, the palm 1.2 cm along the row either way traded the yaw back.
 #[must_use]
 pub fn top_grasp(object: v1::ObjectConfig) -> TopGrasp {
     let (open, closed) = (WIDE_OPEN, WIDE_CLOSED);
     match object {
-        v1::ObjectConfig::O2 => TopGrasp { open, closed, palm_height_m: 0.076, palm_back_m: 0.02, palm_side_m: 0.0 },
-        v1::ObjectConfig::O1 => TopGrasp { open, closed, palm_height_m: 0.062, palm_back_m: 0.027, palm_side_m: 0.012 },
-        _ => TopGrasp { open, closed, palm_height_m: 0.062, palm_back_m: 0.027, palm_side_m: 0.0 },
+        v1::ObjectConfig::O2 => {
+            TopGrasp { open, closed, palm_height_m: 0.076, palm_back_m: 0.02, palm_side_m: 0.0, spread_in_rad: 0.0 }
+        }
+        v1::ObjectConfig::O1 => {
+            TopGrasp { open, closed, palm_height_m: 0.062, palm_back_m: 0.027, palm_side_m: 0.012, spread_in_rad: 0.0 }
+        }
+        _ => TopGrasp { open, closed, palm_height_m: 0.062, palm_back_m: 0.027, palm_side_m: 0.0, spread_in_rad: 0.3 },
     }
 }
 
@@ -92,10 +105,14 @@ pub const THUMB_TUCKED: [f64; 4] = [0.263, 0.0, 0.5, 0.5];
 /// Finger joint targets for a closure between 0 (open) and 1 (closed) of `object`'s grasp.
 #[must_use]
 pub fn closure_posture(object: v1::ObjectConfig, c: f64) -> [f64; 16] {
-    let (open, closed) = grasp_postures(object);
-    let (o, k) = (posture(open.0, open.1), posture(closed.0, closed.1));
+    let g = top_grasp(object);
+    let (o, k) = (posture(g.open.0, g.open.1), posture(g.closed.0, g.closed.1));
     let c = c.clamp(0.0, 1.0);
-    std::array::from_fn(|i| o[i] + c * (k[i] - o[i]))
+    let mut q: [f64; 16] = std::array::from_fn(|i| o[i] + c * (k[i] - o[i]));
+    // Joint 0 turns the index towards the middle finger when negative, the ring when positive.
+    q[0] -= g.spread_in_rad;
+    q[8] += g.spread_in_rad;
+    q
 }
 
 /// [`closure_posture`] with the thumb moved towards [`THUMB_TUCKED`] by `tuck` (0: as the
@@ -291,12 +308,20 @@ mod tests {
     fn closures_interpolate_between_open_and_closed() {
         for object in [v1::ObjectConfig::O1, v1::ObjectConfig::O2, v1::ObjectConfig::O3] {
             let g = top_grasp(object);
-            assert_eq!(closure_posture(object, 0.0), posture(g.open.0, g.open.1));
-            let closed = posture(g.closed.0, g.closed.1);
+            // Index and ring turned in by the grasp's spread, the middle finger not.
+            let spread = |mut q: [f64; 16]| {
+                q[0] -= g.spread_in_rad;
+                q[8] += g.spread_in_rad;
+                q
+            };
+            assert_eq!(closure_posture(object, 0.0), spread(posture(g.open.0, g.open.1)));
+            let closed = spread(posture(g.closed.0, g.closed.1));
             assert!(closure_posture(object, 2.0).iter().zip(&closed).all(|(a, b)| (a - b).abs() < 1e-12));
             let half = closure_posture(object, 0.5);
             assert!((half[1] - 0.45).abs() < 1e-12 && (half[12] - 1.258).abs() < 1e-12, "{half:?}");
+            assert!(half[4].abs() < 1e-12 && (half[0] + half[8]).abs() < 1e-12);
         }
+        assert!(top_grasp(v1::ObjectConfig::O3).spread_in_rad > 0.0);
     }
 
     #[test]
