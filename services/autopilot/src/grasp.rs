@@ -54,6 +54,9 @@ pub struct TopGrasp {
     /// Index and ring finger turned about their own axes (joint 0) by this much towards the
     /// middle finger (rad): their flexing tips then close nearer it.
     pub spread_in_rad: f64,
+    /// Phase 2's closures put the palm this much further out, towards the fingers, than the
+    /// grasp (m).
+    pub probe_out_m: f64,
 }
 
 /// The top grasp of configuration `object`.
@@ -79,13 +82,37 @@ pub struct TopGrasp {
 pub fn top_grasp(object: v1::ObjectConfig) -> TopGrasp {
     let (open, closed) = (WIDE_OPEN, WIDE_CLOSED);
     match object {
-        v1::ObjectConfig::O2 => {
-            TopGrasp { open, closed, palm_height_m: 0.076, palm_back_m: 0.02, palm_side_m: 0.0, spread_in_rad: 0.0 }
-        }
-        v1::ObjectConfig::O1 => {
-            TopGrasp { open, closed, palm_height_m: 0.062, palm_back_m: 0.027, palm_side_m: 0.012, spread_in_rad: 0.0 }
-        }
-        _ => TopGrasp { open, closed, palm_height_m: 0.062, palm_back_m: 0.027, palm_side_m: 0.0, spread_in_rad: 0.3 },
+        // O2's thumb meets the near face first and pushes the box into the fingers; a probe's
+        // closure stops on the first finger, and from the grasp's place it often felt the far
+        // face with one finger only (5-6 contacts by the end of phase 2, the estimate 0.7-1.5
+        // cm off); 1 cm further out: 7-11 contacts, 0.07-0.69 cm (4 blind runs).
+        v1::ObjectConfig::O2 => TopGrasp {
+            open,
+            closed,
+            palm_height_m: 0.076,
+            palm_back_m: 0.02,
+            palm_side_m: 0.0,
+            spread_in_rad: 0.0,
+            probe_out_m: 0.01,
+        },
+        v1::ObjectConfig::O1 => TopGrasp {
+            open,
+            closed,
+            palm_height_m: 0.062,
+            palm_back_m: 0.027,
+            palm_side_m: 0.012,
+            spread_in_rad: 0.0,
+            probe_out_m: 0.0,
+        },
+        _ => TopGrasp {
+            open,
+            closed,
+            palm_height_m: 0.062,
+            palm_back_m: 0.027,
+            palm_side_m: 0.0,
+            spread_in_rad: 0.3,
+            probe_out_m: 0.0,
+        },
     }
 }
 
@@ -227,6 +254,18 @@ impl HandGeometry {
         self.tcp_for_palm(&Isometry3::from_parts(Translation3::from(palm_at), rot))
     }
 
+    /// The hand frame's world pose for a closure of phase 2 at the same place: the grasp's,
+    /// [`TopGrasp::probe_out_m`] further out along the grasped width.
+    #[must_use]
+    pub fn probe_tcp(&self, top_centre: &Point3<f64>, long_yaw: f64, object: v1::ObjectConfig) -> Isometry3<f64> {
+        let g = self.grasp_tcp(top_centre, long_yaw, object);
+        let out = HandGeometry::palm_rotation(long_yaw) * Vector3::z();
+        Isometry3::from_parts(
+            Translation3::from(g.translation.vector + out * top_grasp(object).probe_out_m),
+            g.rotation,
+        )
+    }
+
     /// The hand frame's pose that puts the open fingertips' centroid at `tips_at`, with
     /// orientation `rot`.
     #[must_use]
@@ -337,6 +376,9 @@ mod tests {
             let expected =
                 top.coords - Vector3::new(grasp.palm_back_m, 0.0, -grasp.palm_height_m) - grasp.palm_side_m * row;
             assert!((palm.translation.vector - expected).norm() < 1e-9, "{object:?}: {palm}");
+            let probe = g.probe_tcp(&top, std::f64::consts::FRAC_PI_2, object) * g.tcp_in_palm.inverse();
+            let out = probe.translation.vector - palm.translation.vector;
+            assert!((out - Vector3::new(grasp.probe_out_m, 0.0, 0.0)).norm() < 1e-9, "{object:?}: {out}");
         }
     }
 }

@@ -88,6 +88,10 @@ pub struct AutopilotConfig {
     pub end_touch_finger_lean_rad: f64,
     /// The lowest fingertip goes over the end this high above the top face (m).
     pub end_touch_clearance_m: f64,
+    /// The end touch stops once a touch has lasted this long (s): a touch flagged for an
+    /// instant with the pad still 4.5 mm off the face ended one (O2, seed 31) and no contact
+    /// was made.
+    pub end_touch_hold_s: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -123,6 +127,7 @@ impl Default for AutopilotConfig {
             end_touch_finger_tilt_rad: 45f64.to_radians(),
             end_touch_finger_lean_rad: 20f64.to_radians(),
             end_touch_clearance_m: 0.03,
+            end_touch_hold_s: 0.03,
         }
     }
 }
@@ -144,6 +149,8 @@ struct Waypoint {
     closure: f64,
     speed_m_s: f64,
     until_touch: bool,
+    /// A guarded motion ends once a touch has lasted this long (s; 0: the first).
+    touch_hold_s: f64,
     dwell_s: f64,
     /// The thumb's tuck to reach on the way (none: as it is).
     tuck: Option<f64>,
@@ -161,6 +168,8 @@ pub struct Autopilot {
     mover: Option<Mover>,
     queue: VecDeque<Waypoint>,
     dwell_since: Option<f64>,
+    /// Since when the guarded motion under way has felt a touch.
+    touch_since: Option<f64>,
     last_time_s: Option<f64>,
     belief: Option<Belief>,
     tried: Vec<f64>,
@@ -176,7 +185,16 @@ pub struct Autopilot {
 }
 
 fn waypoint(pose: Isometry3<f64>, closure: f64, speed_m_s: f64) -> Waypoint {
-    Waypoint { pose, closure, speed_m_s, until_touch: false, dwell_s: 0.0, tuck: None, until_grip: false }
+    Waypoint {
+        pose,
+        closure,
+        speed_m_s,
+        until_touch: false,
+        touch_hold_s: 0.0,
+        dwell_s: 0.0,
+        tuck: None,
+        until_grip: false,
+    }
 }
 
 /// A waypoint of the search with the flat hand: the thumb tucked beside the palm.
@@ -210,6 +228,7 @@ impl Autopilot {
             mover: None,
             queue: VecDeque::new(),
             dwell_since: None,
+            touch_since: None,
             last_time_s: None,
             belief: None,
             tried: Vec::new(),
@@ -240,6 +259,7 @@ impl Autopilot {
         self.mover = None;
         self.queue.clear();
         self.dwell_since = None;
+        self.touch_since = None;
         self.last_time_s = None;
         self.belief = None;
         self.tried.clear();
@@ -454,7 +474,7 @@ impl Autopilot {
         let mesh = if self.tried.is_empty() { None } else { view.mesh };
         let Some(p) = probe::next_probe(&b, mesh, &self.tried) else { return };
         self.tried.push(probe::fraction_of(&b, &p));
-        let g = self.hand.grasp_tcp(&b.top_at(p.offset_m), b.long_yaw, Self::object(view));
+        let g = self.hand.probe_tcp(&b.top_at(p.offset_m), b.long_yaw, Self::object(view));
         let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
         self.approach(&current, &g);
         self.queue.push_back(waypoint(g, 0.0, self.cfg.careful_speed_m_s));
@@ -542,6 +562,7 @@ impl Autopilot {
         self.queue.push_back(flat(start, travel));
         let mut feel = flat(goal, self.cfg.end_touch_speed_m_s);
         feel.until_touch = true;
+        feel.touch_hold_s = self.cfg.end_touch_hold_s;
         self.queue.push_back(feel);
         self.queue.push_back(flat(start, self.cfg.careful_speed_m_s));
         self.queue.push_back(flat(above, travel));
@@ -624,11 +645,19 @@ impl Autopilot {
     fn execute(&mut self, view: &OperatorView<'_>, dt_s: f64) {
         let Some(mover) = self.mover.as_mut() else { return };
         let Some(w) = self.queue.front() else { return };
-        if w.until_touch && view.any_touch() {
-            // Stop where the hand is commanded now: the touch ends this motion.
-            self.queue.pop_front();
-            self.dwell_since = None;
-            return;
+        if w.until_touch {
+            if view.any_touch() {
+                // Stop where the hand is commanded now: the touch ends this motion.
+                let since = *self.touch_since.get_or_insert(view.time_s);
+                if view.time_s - since >= w.touch_hold_s {
+                    self.queue.pop_front();
+                    self.dwell_since = None;
+                    self.touch_since = None;
+                    return;
+                }
+            } else {
+                self.touch_since = None;
+            }
         }
         let lead = (mover.pose.translation.vector - view.hand_pose.translation.vector).norm();
         if lead > self.cfg.max_lead_m || mover.pose.rotation.angle_to(&view.hand_pose.rotation) > self.cfg.max_lead_rad
@@ -887,6 +916,35 @@ mod tests {
         pilot.plan_probe(&view(0.0, hand, &forces, &trial));
         assert!(!pilot.queue.is_empty() && pilot.queue.iter().all(|w| !w.until_touch));
         assert_eq!(pilot.tried.len(), 2);
+    }
+
+    #[test]
+    fn an_end_touch_ends_on_a_touch_that_lasts_not_on_a_blip() {
+        let (mut pilot, trial) = pilot_after_one_closure(v1::ObjectConfig::O1, (0.155, 0.055), 0.0825);
+        let hand = pilot.mover.as_ref().expect("mover").pose;
+        let none = v1::FingerForces::default();
+        pilot.plan_probe(&view(0.0, hand, &none, &trial));
+        while pilot.queue.front().is_some_and(|w| !w.until_touch) {
+            pilot.queue.pop_front();
+        }
+        let queued = pilot.queue.len();
+        // The robot is where the command is: the motion is not held back by the lead.
+        let touch = v1::FingerForces { in_contact: vec![true, false, false, false], ..Default::default() };
+        let mut t = 1.0;
+        let mut step = |pilot: &mut Autopilot, f: &v1::FingerForces| {
+            let at = pilot.mover.as_ref().expect("mover").pose;
+            pilot.execute(&view(t, at, f, &trial), 0.002);
+            t += 0.002;
+        };
+        for _ in 0..5 {
+            step(&mut pilot, &touch);
+        }
+        step(&mut pilot, &none);
+        assert_eq!(pilot.queue.len(), queued, "a 10 ms touch does not end it");
+        for _ in 0..20 {
+            step(&mut pilot, &touch);
+        }
+        assert_eq!(pilot.queue.len(), queued - 1, "a 40 ms touch does");
     }
 
     #[test]
