@@ -17,11 +17,21 @@ pub struct MeshPoseConfig {
     /// Extents are taken between these quantiles, so a few stray vertices do not widen them.
     pub extent_quantile: f64,
     pub min_vertices: usize,
+    /// The side walls' vertices that give the long axis: no more uncertain than this (the
+    /// contacts' noise variance is 1e-4; between contacts a few centimetres apart a wall's
+    /// vertices reach 2e-3-2e-2).
+    pub wall_max_variance: f64,
 }
 
 impl Default for MeshPoseConfig {
     fn default() -> Self {
-        Self { max_variance: 0.3, min_height_m: 0.015, extent_quantile: 0.02, min_vertices: 20 }
+        Self {
+            max_variance: 0.3,
+            min_height_m: 0.015,
+            extent_quantile: 0.02,
+            min_vertices: 20,
+            wall_max_variance: 5e-4,
+        }
     }
 }
 
@@ -176,6 +186,10 @@ pub fn estimate_box(
     }
     let n = mesh.vertices_m.len() / 3;
     let mut walls: [Vec<Vector2<f64>>; 2] = [Vec::new(), Vec::new()];
+    // The walls' vertices near contacts: they give the axis. (A wall felt by the thumb alone
+    // bulges between its contacts, and its scatter turned O3's axis 5-8° off in half the
+    // blind runs; near the contacts, the far wall's three fingers hold it to within 4°.)
+    let mut sure: [Vec<Vector2<f64>>; 2] = [Vec::new(), Vec::new()];
     let mut all: Vec<Vector2<f64>> = Vec::new();
     let long0 = Vector2::new(yaw0.cos(), yaw0.sin());
     let across0 = Vector2::new(-long0.y, long0.x);
@@ -194,14 +208,18 @@ pub fn estimate_box(
         // Wall vertices: below the top face's rounded edge, near a long side.
         if v.z < known.top_z_m - 0.012 && (a.abs() - 0.5 * known.width_m).abs() < 0.015 {
             walls[usize::from(a > 0.0)].push(v.xy());
+            if var <= config.wall_max_variance {
+                sure[usize::from(a > 0.0)].push(v.xy());
+            }
         }
     }
     let means: Vec<Option<Vector2<f64>>> =
         walls.iter().map(|w| (w.len() >= 3).then(|| w.iter().sum::<Vector2<f64>>() / w.len() as f64)).collect();
     let mut cov = Matrix2::zeros();
     let mut used = 0usize;
-    for (w, m) in walls.iter().zip(&means) {
-        if let Some(m) = m {
+    for w in &sure {
+        if w.len() >= 3 {
+            let m = w.iter().sum::<Vector2<f64>>() / w.len() as f64;
             for p in w {
                 cov += (p - m) * (p - m).transpose();
                 used += 1;
@@ -333,7 +351,7 @@ mod tests {
             }
             let n = verts.len() / 3;
             // The mesh's frame has the long axis along the box's x: the long side along u.
-            let mesh = v1::ShapeMesh { vertices_m: verts, variance: vec![0.05; n], ..Default::default() };
+            let mesh = v1::ShapeMesh { vertices_m: verts, variance: vec![1e-4; n], ..Default::default() };
             let known = BoxKnowledge {
                 length_m: l,
                 width_m: w,
@@ -367,7 +385,52 @@ mod tests {
             }
         }
         let n = verts.len() / 3;
-        v1::ShapeMesh { vertices_m: verts, variance: vec![0.05; n], ..Default::default() }
+        v1::ShapeMesh { vertices_m: verts, variance: vec![1e-4; n], ..Default::default() }
+    }
+
+    #[test]
+    fn the_axis_follows_the_wall_near_its_contacts_not_a_bulging_one() {
+        let (l, w, h) = (0.0825, 0.055, 0.165);
+        let (yaw, centre) = (92.0_f64, [0.45, -0.11]);
+        let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw.to_radians());
+        let (mut verts, mut var) = (Vec::new(), Vec::new());
+        let mut push = |p: Vector3<f64>, v: f32| {
+            let p = rot * p + Vector3::new(centre[0], centre[1], 0.0);
+            verts.extend([p.x as f32, p.y as f32, p.z as f32]);
+            var.push(v);
+        };
+        for i in 0..=20 {
+            for j in 0..=6 {
+                let u = (i as f64 / 20.0 - 0.5) * 0.9 * l;
+                let z = h - 0.015 - 0.04 * j as f64 / 6.0;
+                // The far wall, felt by three fingers: straight and sure.
+                push(Vector3::new(u, 0.5 * w, z), 1e-4);
+                // The near wall, felt by the thumb at its middle only: sure there, bulging
+                // out and skewed (a turn of about 10°) away from it.
+                let bulge = if u.abs() < 0.008 { 0.0 } else { 0.18 * u + 0.004 };
+                push(Vector3::new(u, -0.5 * w - bulge, z), if u.abs() < 0.008 { 1e-4 } else { 5e-3 });
+            }
+        }
+        let mesh = v1::ShapeMesh { vertices_m: verts, variance: var, ..Default::default() };
+        let known = BoxKnowledge {
+            length_m: l,
+            width_m: w,
+            top_z_m: h,
+            long_yaw_guess: std::f64::consts::FRAC_PI_2,
+            base_yaw: std::f64::consts::FRAC_PI_2,
+            max_turn_rad: f64::INFINITY,
+        };
+        let yaw_with = |cfg: &MeshPoseConfig| {
+            let e = estimate_box(&mesh, cfg, &known).expect("estimate");
+            let p = convert::to_isometry(e.footprint_pose.as_ref().expect("pose")).expect("valid");
+            let x = p.rotation * Vector3::x();
+            x.y.atan2(x.x).to_degrees()
+        };
+        let cfg = MeshPoseConfig { min_height_m: 0.03, ..MeshPoseConfig::default() };
+        assert!((yaw_with(&cfg) - yaw).abs() < 0.5, "{}", yaw_with(&cfg));
+        // Every wall vertex counted: the bulge turns the axis.
+        let all = MeshPoseConfig { wall_max_variance: 1.0, ..cfg };
+        assert!((yaw_with(&all) - yaw).abs() > 2.0, "{}", yaw_with(&all));
     }
 
     #[test]
