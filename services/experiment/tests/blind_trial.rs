@@ -4,7 +4,8 @@
 //! object enough for a mesh and offered a pose estimate at the end of phase 2, and the
 //! protocol must have scored it. Simulated time only (no wall-clock bound). Placing every
 //! object is not asserted (the `paper` schedule's figures are the report's): at seed 3 all
-//! three are placed (1.5, 1.7 and 1.8 cm from the marker; O3 turned 12.7° off it).
+//! three are placed (0.6, 1.1 and 2.4 cm from the marker; O3 turned 14.4° off it), their pose
+//! estimates 1-1.4 mm and 2.0°, 0.3°, 1.2° off.
 
 use teleop_autopilot::AutopilotConfig;
 use teleop_experiment::Schedule;
