@@ -272,6 +272,18 @@ pub fn estimate_box(
 mod tests {
     use super::*;
 
+    /// A `l` × `w` footprint, `h` tall, believed along world y, free to turn.
+    fn known_along_y(l: f64, w: f64, h: f64) -> BoxKnowledge {
+        BoxKnowledge {
+            length_m: l,
+            width_m: w,
+            top_z_m: h,
+            long_yaw_guess: std::f64::consts::FRAC_PI_2,
+            base_yaw: std::f64::consts::FRAC_PI_2,
+            max_turn_rad: f64::INFINITY,
+        }
+    }
+
     /// Points on the four walls and the top of a box on the table, and a few stray vertices
     /// with a high variance.
     fn box_mesh(centre: [f64; 2], yaw_deg: f64, size: [f64; 3]) -> v1::ShapeMesh {
@@ -352,14 +364,7 @@ mod tests {
             let n = verts.len() / 3;
             // The mesh's frame has the long axis along the box's x: the long side along u.
             let mesh = v1::ShapeMesh { vertices_m: verts, variance: vec![1e-4; n], ..Default::default() };
-            let known = BoxKnowledge {
-                length_m: l,
-                width_m: w,
-                top_z_m: h,
-                long_yaw_guess: std::f64::consts::FRAC_PI_2,
-                base_yaw: std::f64::consts::FRAC_PI_2,
-                max_turn_rad: f64::INFINITY,
-            };
+            let known = known_along_y(l, w, h);
             let cfg = MeshPoseConfig { min_height_m: 0.03, ..MeshPoseConfig::default() };
             let e = estimate_box(&mesh, &cfg, &known).expect("estimate");
             let p = convert::to_isometry(e.footprint_pose.as_ref().expect("pose")).expect("valid");
@@ -412,14 +417,7 @@ mod tests {
             }
         }
         let mesh = v1::ShapeMesh { vertices_m: verts, variance: var, ..Default::default() };
-        let known = BoxKnowledge {
-            length_m: l,
-            width_m: w,
-            top_z_m: h,
-            long_yaw_guess: std::f64::consts::FRAC_PI_2,
-            base_yaw: std::f64::consts::FRAC_PI_2,
-            max_turn_rad: f64::INFINITY,
-        };
+        let known = known_along_y(l, w, h);
         let yaw_with = |cfg: &MeshPoseConfig| {
             let e = estimate_box(&mesh, cfg, &known).expect("estimate");
             let p = convert::to_isometry(e.footprint_pose.as_ref().expect("pose")).expect("valid");
