@@ -513,9 +513,9 @@ impl Autopilot {
         // axis), the palm facing the end; the lowest fingertip is the one that feels. Straight
         // down, or level with the palm rolled onto its side, the arm's streaming IK met its
         // self-collision margin on the way from the grasp, and the joint-space recovery swept
-        // the hand onto the table (O1, seed 1; `end_touch_scan`-style checks from the grasp
-        // pose: 30° and 45° off the vertical reach both ends, 0°, 90° and the tilt towards
-        // the robot do not).
+        // the hand onto the table (O1, seed 1). The arm's IK streamed along the operator's
+        // motion from the grasp to both ends and back: 45° and 60° off the vertical pass, 20°
+        // and 30° (with this lean) and the tilt towards the robot do not.
         // They also lean towards the end, so the fingertip meets it before the rest of the
         // finger does: a straight finger parallel to the face met it along its last link, and
         // the skin, whose taxels are at the tip, felt nothing (O1, seed 1: the ring finger
