@@ -83,8 +83,9 @@ pub struct DemoArgs {
     /// `--duration`, so the VR page stays up).
     #[arg(long)]
     pub exit_after_trial: bool,
-    /// Who plays the operator in the demo's trial.
-    #[arg(long, value_enum, default_value_t = OperatorArg::Scripted)]
+    /// Who plays the operator in the demo's trial (default: the blind autopilot, the paper's
+    /// blind pick-and-place; `scripted` is the sighted reference).
+    #[arg(long, value_enum, default_value_t = OperatorArg::Blind)]
     pub operator: OperatorArg,
 }
 
@@ -125,8 +126,8 @@ pub struct ExperimentArgs {
     /// No progress bar (one line per trial only).
     #[arg(long)]
     pub no_progress: bool,
-    /// Who plays the operator.
-    #[arg(long, value_enum, default_value_t = OperatorArg::Scripted)]
+    /// Who plays the operator (default: the blind autopilot).
+    #[arg(long, value_enum, default_value_t = OperatorArg::Blind)]
     pub operator: OperatorArg,
 }
 
