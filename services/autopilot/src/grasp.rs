@@ -116,13 +116,6 @@ pub fn top_grasp(object: v1::ObjectConfig) -> TopGrasp {
     }
 }
 
-/// The open and closed postures of the top grasp of configuration `object`.
-#[must_use]
-pub fn grasp_postures(object: v1::ObjectConfig) -> (FingersAndThumb, FingersAndThumb) {
-    let g = top_grasp(object);
-    (g.open, g.closed)
-}
-
 /// The thumb laid beside the palm, its tip bent in (joint 0 at its lower limit): for the
 /// search with the flat open hand. Opposed (as in [`WIDE_OPEN`]) the thumb hangs about 9 cm
 /// below the fingertips of a palm-down hand, so a descent onto a low box would put it on the
@@ -219,12 +212,10 @@ impl HandGeometry {
     }
 
     /// The open hand with its palm (and the fingertips' pads) facing along `facing` and the
-    /// fingers pointing along `fingers` (two perpendicular horizontal directions): the palm
-    /// upright, the finger row vertical. The posture that feels a vertical face with the
-    /// pads, where the fingertips' taxels are (the end of a straight finger carries none),
-    /// reached from the palm-down grasp by rolling the wrist about the fingers' axis. (Fingers
-    /// pointing down, the other upright posture, turns the wrist through the arm's
-    /// self-collision margin from the grasp's.)
+    /// fingers pointing along `fingers` (its part perpendicular to `facing`): the posture that
+    /// feels a face with the pads, where the fingertips' taxels are (the end of a straight
+    /// finger carries none). The end touches' fingers point down and away from the robot
+    /// (see `Autopilot::plan_end_touch` for why).
     #[must_use]
     pub fn facing_rotation(facing: &Vector3<f64>, fingers: &Vector3<f64>) -> UnitQuaternion<f64> {
         let x = facing.normalize();
