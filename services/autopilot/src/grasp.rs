@@ -234,27 +234,27 @@ impl HandGeometry {
     /// `top_centre` and whose footprint long axis has yaw `long_yaw`.
     #[must_use]
     pub fn grasp_tcp(&self, top_centre: &Point3<f64>, long_yaw: f64, object: v1::ObjectConfig) -> Isometry3<f64> {
-        let rot = Self::palm_rotation(long_yaw);
-        let grasp = top_grasp(object);
-        // Along the grasped width (the palm's z, horizontal) back towards the robot, along the
-        // finger row (the palm's y points from the ring finger towards the index), and up.
-        let across = rot * Vector3::z();
-        let row = rot * Vector3::y();
-        let palm_at = top_centre.coords - grasp.palm_back_m * across - grasp.palm_side_m * row
-            + Vector3::new(0.0, 0.0, grasp.palm_height_m);
-        self.tcp_for_palm(&Isometry3::from_parts(Translation3::from(palm_at), rot))
+        self.top_tcp(top_centre, long_yaw, object, 0.0)
     }
 
     /// The hand frame's world pose for a closure of phase 2 at the same place: the grasp's,
     /// [`TopGrasp::probe_out_m`] further out along the grasped width.
     #[must_use]
     pub fn probe_tcp(&self, top_centre: &Point3<f64>, long_yaw: f64, object: v1::ObjectConfig) -> Isometry3<f64> {
-        let g = self.grasp_tcp(top_centre, long_yaw, object);
-        let out = HandGeometry::palm_rotation(long_yaw) * Vector3::z();
-        Isometry3::from_parts(
-            Translation3::from(g.translation.vector + out * top_grasp(object).probe_out_m),
-            g.rotation,
-        )
+        self.top_tcp(top_centre, long_yaw, object, top_grasp(object).probe_out_m)
+    }
+
+    /// The top grasp's hand frame with the palm `out_m` further out along the grasped width.
+    fn top_tcp(&self, top_centre: &Point3<f64>, long_yaw: f64, object: v1::ObjectConfig, out_m: f64) -> Isometry3<f64> {
+        let rot = Self::palm_rotation(long_yaw);
+        let grasp = top_grasp(object);
+        // Along the grasped width (the palm's z, horizontal) back towards the robot, along the
+        // finger row (the palm's y points from the ring finger towards the index), and up.
+        let across = rot * Vector3::z();
+        let row = rot * Vector3::y();
+        let palm_at = top_centre.coords - (grasp.palm_back_m - out_m) * across - grasp.palm_side_m * row
+            + Vector3::new(0.0, 0.0, grasp.palm_height_m);
+        self.tcp_for_palm(&Isometry3::from_parts(Translation3::from(palm_at), rot))
     }
 
     /// The hand frame's pose that puts the open fingertips' centroid at `tips_at`, with

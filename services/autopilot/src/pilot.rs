@@ -347,7 +347,7 @@ impl Autopilot {
         // posture (18 cm below the hand frame) through the top of a tall box on the way (O3,
         // 15.5 cm): it was knocked over or pushed before the search began. (Turning palm down
         // in place first put the arm in its self-collision margin at the start pose.)
-        let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
+        let current = self.commanded_pose(view);
         let tips_below_hand = view
             .fingertips_m
             .iter()
@@ -377,7 +377,7 @@ impl Autopilot {
             width_m: b.width_m,
             top_z_m: b.top_z,
             long_yaw_guess: b.long_yaw,
-            base_yaw: self.base_yaw.unwrap_or(b.long_yaw),
+            base_yaw: self.base_axis(b).0,
             max_turn_rad: mesh_pose::pocket_max_turn(b.length_m, b.width_m, self.cfg.start_base_clearance_m),
         }
     }
@@ -452,9 +452,8 @@ impl Autopilot {
             && remaining >= self.cfg.end_touch_time_s
             && let Ok((c, _)) = Self::hemisphere(view)
         {
-            let here = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose).translation.vector.xy();
-            let long = self.base_axis(&b).1;
-            let end_at = |sign: f64| (c.coords.xy() + long.xy() * (sign * 0.5 * b.length_m) - here).norm();
+            let here = self.commanded_pose(view).translation.vector.xy();
+            let end_at = |sign: f64| (self.end_face(&b, c, sign).xy() - here).norm();
             let next = [1.0, -1.0]
                 .into_iter()
                 .filter(|s| !self.ends_tried.contains(s))
@@ -475,7 +474,7 @@ impl Autopilot {
         let Some(p) = probe::next_probe(&b, mesh, &self.tried) else { return };
         self.tried.push(probe::fraction_of(&b, &p));
         let g = self.hand.probe_tcp(&b.top_at(p.offset_m), b.long_yaw, Self::object(view));
-        let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
+        let current = self.commanded_pose(view);
         self.approach(&current, &g);
         self.queue.push_back(waypoint(g, 0.0, self.cfg.careful_speed_m_s));
         let mut close = waypoint(g, 1.0, self.cfg.careful_speed_m_s);
@@ -493,6 +492,18 @@ impl Autopilot {
         (yaw, Vector3::new(yaw.cos(), yaw.sin(), 0.0))
     }
 
+    /// Where the middle of an end face is expected on the table (`sign` +1: the end along the
+    /// long axis, -1: the other): half the marker's length from the red hemisphere's centre
+    /// along the start base's axis.
+    fn end_face(&self, b: &Belief, centre: Point3<f64>, sign: f64) -> Vector3<f64> {
+        centre.coords + self.base_axis(b).1 * (sign * 0.5 * b.length_m)
+    }
+
+    /// The hand pose commanded now (the view's, before the first command).
+    fn commanded_pose(&self, view: &OperatorView<'_>) -> Isometry3<f64> {
+        self.mover.as_ref().map_or(view.hand_pose, |m| m.pose)
+    }
+
     /// Phase 2: an end face felt with the pads of the open hand, its palm turned to face the
     /// end ([`HandGeometry::facing_rotation`]) beside it, moving slowly along
     /// the long axis towards it until a finger feels it. Where the end is expected comes from
@@ -501,7 +512,7 @@ impl Autopilot {
     /// touch and back off, so the box is not pushed.
     fn plan_end_touch(&mut self, view: &OperatorView<'_>, b: &Belief, centre: Point3<f64>, sign: f64) {
         let (long_yaw, long) = self.base_axis(b);
-        let face = centre.coords + long * (sign * 0.5 * b.length_m);
+        let face = self.end_face(b, centre, sign);
         let height = view.trial.target_height_m;
         let depth = if height.is_finite() && height > 0.0 {
             self.cfg.end_touch_depth_m.min(self.cfg.end_touch_max_depth_fraction * height)
@@ -540,7 +551,7 @@ impl Autopilot {
         let start = at(standoff, tips_z);
         let above = at(standoff, b.top_z + self.cfg.end_touch_clearance_m);
         let goal = at(self.cfg.tip_radius_m - self.cfg.end_touch_overreach_m, tips_z);
-        let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
+        let current = self.commanded_pose(view);
         let travel = self.cfg.travel_speed_m_s;
         // Open where the hand is, straight up (the fingers may be around the box) to the height
         // the upright hand's fingertips clear the top at, palm down there, then over the end
@@ -609,7 +620,7 @@ impl Autopilot {
         let top = Point3::new(pose.translation.x, pose.translation.y, b.top_z);
         let object = Self::object(view);
         let g = self.hand.grasp_tcp(&top, yaw, object);
-        let current = self.mover.as_ref().map_or(view.hand_pose, |m| m.pose);
+        let current = self.commanded_pose(view);
         let (travel, careful) = (self.cfg.travel_speed_m_s, self.cfg.careful_speed_m_s);
         self.approach(&current, &g);
         self.queue.push_back(waypoint(g, 0.0, careful));
