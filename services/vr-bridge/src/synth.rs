@@ -243,7 +243,13 @@ impl Service for SyntheticScene {
                     if phase == v1::TrialPhase::Refine && last_contact.elapsed().as_secs_f64() >= cfg.contact_period_s {
                         last_contact = Instant::now();
                         let theta: f64 = rng.random_range(0.0..1.4);
-                        let phi: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                        // Only the box's far half (from the default viewpoint, which looks along
+                        // +x) is touched, as an exploration in progress leaves part of the object
+                        // unknown: the near end keeps its high variance in every mesh of the
+                        // phase, so a picture shows both colours whichever revision it catches
+                        // (contacts all over left the near side blue and the red behind it after
+                        // ~50, which a slow machine's screenshots reached).
+                        let phi: f64 = rng.random_range(-std::f64::consts::FRAC_PI_2..std::f64::consts::FRAC_PI_2);
                         let n = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
                         let d = box_exit(n, cfg.object_half_m);
                         let c = cfg.prior_center_m;

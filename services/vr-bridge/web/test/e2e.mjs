@@ -195,7 +195,10 @@ try {
     `picture ${shots} of at most 6 (revision ${lastRev}): in the mesh's box ${JSON.stringify(inBox)}, whole ${JSON.stringify(whole)}`);
 
   // ---- countdowns follow the trial state
-  await waitFor(page, 'the 20 s refine countdown', () => window.__vr.trial.phase === 3, null, 60_000);
+  // Early enough in the refine phase that 2.5 s later it is still on: on a slow machine the
+  // mesh pictures above can take most of the phase, and then this waits for the next trial's
+  // (the synthetic trial is 4 + 20 + 120 s).
+  await waitFor(page, 'the 20 s refine countdown', () => window.__vr.trial.phase === 3 && window.__vr.trial.remaining > 5, null, 200_000);
   const g1 = await page.evaluate(() => ({ ...window.__vr.trial }));
   await new Promise((r) => setTimeout(r, 2500));
   const g2 = await page.evaluate(() => ({ ...window.__vr.trial }));
