@@ -172,14 +172,14 @@ try {
     }
     return { mesh: { x0: Math.min(...xs), y0: Math.min(...ys), x1: Math.max(...xs), y1: Math.max(...ys) } };
   });
-  // What the camera sees of each colour depends on where the scene's contacts fell (all over
-  // the box, its far side too) and on which mesh the screenshot caught: with three contacts it
-  // saw as little as 89 blue pixels, with fifty only blue on the near side and the red behind.
-  // So the mesh is photographed at successive revisions while the refine phase adds contacts,
-  // and the check passes when one picture shows both; each picture is kept.
+  // What the camera sees of each colour depends on which mesh the screenshot caught: with
+  // contacts all over the box it saw as little as 89 blue pixels after three, and only blue on
+  // the near side after fifty. The synthetic scene now touches only the far half, so the near
+  // end stays red; the mesh is still photographed at successive revisions while the refine
+  // phase adds contacts, and the check passes when one picture shows both (each is kept).
   const bothColours = (c) => (c.blue || 0) > 100 && (c.red || 0) > 100;
   let inBox = {}, whole = {}, shots = 0, lastRev = -1;
-  // At most six, so that the refine phase (20 s) is still on for the countdown checks below.
+  // At most six: on a slow machine each picture takes seconds.
   while (shots < 6) {
     const m = await page.evaluate(() => window.__vr.mesh);
     if (!m.visible || m.isPrior || m.revision <= lastRev) break; // the refine phase is over
