@@ -748,22 +748,28 @@ fn taylor_split_impl<S: Simd, const THIRD: bool>(
     let (cu, _) = S::as_simd_f64s(&ev.cubic);
     let zero = simd.splat_f64s(0.0);
     let three = simd.splat_f64s(3.0);
-    let near_r = simd.splat_f64s(NEAR_FACTOR * h);
-    let hv = simd.splat_f64s(h);
     let px = simd.splat_f64s(c[0]);
     let py = simd.splat_f64s(c[1]);
     let pz = simd.splat_f64s(c[2]);
+    let offsets = |(&xc, &yc): (&S::f64s, &S::f64s), zc: &S::f64s| {
+        (simd.sub_f64s(px, xc), simd.sub_f64s(py, yc), simd.sub_f64s(pz, *zc))
+    };
+    // Three passes over the contacts, so that no loop carries more accumulators than the
+    // registers hold and the roots (a square root and a division, the longest latencies)
+    // are not on the path of the sums: the roots first, into a buffer in L1; then value,
+    // gradient and Hessian; then the third-order terms.
+    let mut roots = vec![(zero, zero); cx.len()];
+    for ((((&xc, &yc), zc), slot), _) in cx.iter().zip(cy).zip(cz).zip(roots.iter_mut()).zip(cu) {
+        let (dx, dy, dz) = offsets((&xc, &yc), zc);
+        let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
+        *slot = root(r2);
+    }
     let mut val = zero;
     let (mut gx, mut gy, mut gz) = (zero, zero, zero);
     let (mut hxx, mut hxy, mut hxz, mut hyy, mut hyz, mut hzz) = (zero, zero, zero, zero, zero, zero);
-    let mut t = [zero; 10];
-    let (mut near_abs, mut far_rem) = (zero, zero);
-    for (((&xc, &yc), &zc), &ci) in cx.iter().zip(cy).zip(cz).zip(cu) {
-        let dx = simd.sub_f64s(px, xc);
-        let dy = simd.sub_f64s(py, yc);
-        let dz = simd.sub_f64s(pz, zc);
+    for ((((&xc, &yc), zc), &ci), &(r, inv)) in cx.iter().zip(cy).zip(cz).zip(cu).zip(&roots) {
+        let (dx, dy, dz) = offsets((&xc, &yc), zc);
         let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
-        let (r, inv) = root(r2);
         val = simd.mul_add_f64s(ci, simd.mul_f64s(r2, r), val);
         let c3 = simd.mul_f64s(three, ci);
         let f = simd.mul_f64s(c3, r);
@@ -779,41 +785,47 @@ fn taylor_split_impl<S: Simd, const THIRD: bool>(
         hyy = simd.add_f64s(hyy, simd.mul_add_f64s(wy, dy, f));
         hyz = simd.mul_add_f64s(wy, dz, hyz);
         hzz = simd.add_f64s(hzz, simd.mul_add_f64s(simd.mul_f64s(w, dz), dz, f));
-        if !THIRD {
-            continue;
+    }
+    let mut t = [zero; 10];
+    let (mut near_abs, mut far_rem) = (zero, zero);
+    if THIRD {
+        let near_r = simd.splat_f64s(NEAR_FACTOR * h);
+        let hv = simd.splat_f64s(h);
+        for ((((&xc, &yc), zc), &ci), &(r, inv)) in cx.iter().zip(cy).zip(cz).zip(cu).zip(&roots) {
+            let (dx, dy, dz) = offsets((&xc, &yc), zc);
+            let is_near = simd.less_than_f64s(r, near_r);
+            let ab = simd.abs_f64s(ci);
+            near_abs = simd.add_f64s(near_abs, simd.select_f64s(is_near, ab, zero));
+            // 1/(r − h) = (1/r)/(1 − q) = (1/r)(1 + q + q²/(1 − q)) ≤ (1/r)(1 + q + q²/(1 − 1/κ))
+            // for q = h/r ≤ 1/κ (no division).
+            let q = simd.mul_f64s(hv, inv);
+            let series = simd.mul_add_f64s(
+                q,
+                simd.mul_add_f64s(q, simd.splat_f64s(NEAR_FACTOR / (NEAR_FACTOR - 1.0)), simd.splat_f64s(1.0)),
+                simd.splat_f64s(1.0),
+            );
+            let over = simd.mul_f64s(ab, simd.mul_f64s(inv, series));
+            far_rem = simd.add_f64s(far_rem, simd.select_f64s(is_near, zero, over));
+            let cf = simd.select_f64s(is_near, zero, simd.mul_f64s(three, ci));
+            let (a, b, e) = (simd.mul_f64s(dx, inv), simd.mul_f64s(dy, inv), simd.mul_f64s(dz, inv));
+            let (ca, cb, ce) = (simd.mul_f64s(cf, a), simd.mul_f64s(cf, b), simd.mul_f64s(cf, e));
+            // With weight cf = 3βᵢ: xxx = cf(3a − a³), xxy = cf·b(1 − a²), xyz = −cf·abe, …
+            let aa = simd.mul_f64s(a, a);
+            let bb = simd.mul_f64s(b, b);
+            let ee = simd.mul_f64s(e, e);
+            let three_minus = |q: S::f64s| simd.sub_f64s(three, q);
+            let one_minus = |q: S::f64s| simd.sub_f64s(simd.splat_f64s(1.0), q);
+            t[0] = simd.mul_add_f64s(ca, three_minus(aa), t[0]);
+            t[1] = simd.mul_add_f64s(cb, one_minus(aa), t[1]);
+            t[2] = simd.mul_add_f64s(ce, one_minus(aa), t[2]);
+            t[3] = simd.mul_add_f64s(ca, one_minus(bb), t[3]);
+            t[4] = simd.mul_add_f64s(simd.mul_f64s(ca, b), simd.neg_f64s(e), t[4]);
+            t[5] = simd.mul_add_f64s(ca, one_minus(ee), t[5]);
+            t[6] = simd.mul_add_f64s(cb, three_minus(bb), t[6]);
+            t[7] = simd.mul_add_f64s(ce, one_minus(bb), t[7]);
+            t[8] = simd.mul_add_f64s(cb, one_minus(ee), t[8]);
+            t[9] = simd.mul_add_f64s(ce, three_minus(ee), t[9]);
         }
-        let is_near = simd.less_than_f64s(r, near_r);
-        let ab = simd.abs_f64s(ci);
-        near_abs = simd.add_f64s(near_abs, simd.select_f64s(is_near, ab, zero));
-        // 1/(r − h) = (1/r)/(1 − q) = (1/r)(1 + q + q²/(1 − q)) ≤ (1/r)(1 + q + q²/(1 − 1/κ))
-        // for q = h/r ≤ 1/κ (no division).
-        let q = simd.mul_f64s(hv, inv);
-        let series = simd.mul_add_f64s(
-            q,
-            simd.mul_add_f64s(q, simd.splat_f64s(NEAR_FACTOR / (NEAR_FACTOR - 1.0)), simd.splat_f64s(1.0)),
-            simd.splat_f64s(1.0),
-        );
-        let over = simd.mul_f64s(ab, simd.mul_f64s(inv, series));
-        far_rem = simd.add_f64s(far_rem, simd.select_f64s(is_near, zero, over));
-        let cf = simd.select_f64s(is_near, zero, c3);
-        let (a, b, e) = (simd.mul_f64s(dx, inv), simd.mul_f64s(dy, inv), simd.mul_f64s(dz, inv));
-        let (ca, cb, ce) = (simd.mul_f64s(cf, a), simd.mul_f64s(cf, b), simd.mul_f64s(cf, e));
-        // With weight cf = 3βᵢ: xxx = cf(3a − a³), xxy = cf·b(1 − a²), xyz = −cf·abe, …
-        let aa = simd.mul_f64s(a, a);
-        let bb = simd.mul_f64s(b, b);
-        let ee = simd.mul_f64s(e, e);
-        let three_minus = |q: S::f64s| simd.sub_f64s(three, q);
-        let one_minus = |q: S::f64s| simd.sub_f64s(simd.splat_f64s(1.0), q);
-        t[0] = simd.mul_add_f64s(ca, three_minus(aa), t[0]);
-        t[1] = simd.mul_add_f64s(cb, one_minus(aa), t[1]);
-        t[2] = simd.mul_add_f64s(ce, one_minus(aa), t[2]);
-        t[3] = simd.mul_add_f64s(ca, one_minus(bb), t[3]);
-        t[4] = simd.mul_add_f64s(simd.mul_f64s(ca, b), simd.neg_f64s(e), t[4]);
-        t[5] = simd.mul_add_f64s(ca, one_minus(ee), t[5]);
-        t[6] = simd.mul_add_f64s(cb, three_minus(bb), t[6]);
-        t[7] = simd.mul_add_f64s(ce, one_minus(bb), t[7]);
-        t[8] = simd.mul_add_f64s(cb, one_minus(ee), t[8]);
-        t[9] = simd.mul_add_f64s(ce, three_minus(ee), t[9]);
     }
     Taylor {
         value: simd.reduce_sum_f64s(val),

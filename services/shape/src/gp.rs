@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use crate::{
     error::ShapeError,
     eval::FieldEvaluator,
+    forward::PackedFactor,
     kernel::{ThinPlate, distance, is_finite3},
     prior::SpherePrior,
 };
@@ -129,6 +130,10 @@ pub struct GpSurface {
     z: Vec<f64>,
     alpha: Vec<f64>,
     revision: u64,
+    /// The factor packed for the variance kernel, and the first row changed since it was
+    /// packed (`usize::MAX`: up to date); repacked from that row with the weights.
+    packed: PackedFactor,
+    packed_from: usize,
 }
 
 impl GpSurface {
@@ -143,6 +148,8 @@ impl GpSurface {
             z: Vec::new(),
             alpha: Vec::new(),
             revision: 0,
+            packed: PackedFactor::new(),
+            packed_from: usize::MAX,
         })
     }
 
@@ -199,6 +206,7 @@ impl GpSurface {
 
     /// Removes every contact (the prior stays).
     pub fn reset(&mut self) {
+        self.packed_from = 0;
         self.points.clear();
         self.z.clear();
         self.alpha.clear();
@@ -358,6 +366,7 @@ impl GpSurface {
         block.copy_from_triangular_lower(l22.as_ref());
         self.chol.as_mut().submatrix_mut(0, n, n, b).fill(0.0);
         self.points.extend_from_slice(new);
+        self.packed_from = self.packed_from.min(n);
         Ok(())
     }
 
@@ -413,11 +422,17 @@ impl GpSurface {
             self.chol[(k, n - 1)] = 0.0;
         }
         self.points.remove(i);
+        self.packed_from = self.packed_from.min(i);
     }
 
-    /// z = L⁻¹(−m(X)), α = L⁻ᵀ z.
+    /// z = L⁻¹(−m(X)), α = L⁻ᵀ z; and the packed factor brought up to date.
     fn refresh_weights(&mut self) {
         let n = self.len();
+        if self.packed_from != usize::MAX {
+            let l = self.chol.as_ref().submatrix(0, 0, n, n);
+            self.packed.update(l, self.packed_from);
+            self.packed_from = usize::MAX;
+        }
         let mut rhs = Mat::<f64>::from_fn(n, 1, |i, _| -self.prior.value(self.points[i]));
         if n > 0 {
             let l = self.chol.as_ref().submatrix(0, 0, n, n);
@@ -453,11 +468,10 @@ impl GpSurface {
         g
     }
 
-    /// Posterior variance, equation (2), at many points: σ²(x) = 1 − |L⁻¹ k(x)|², one
-    /// triangular solve with many right-hand sides (BLAS-3) per block of points, the blocks
-    /// shared out over the threads; each block's kernel columns are built (SIMD) right before
-    /// its solve, while they are in cache. Rounding can push the exact value 0 slightly
-    /// negative; results are clamped at 0.
+    /// Posterior variance, equation (2), at many points: σ²(x) = 1 − |L⁻¹ k(x)|², by forward
+    /// substitution in register tiles ([`crate::forward`]); each task's kernel vectors are
+    /// built (SIMD) right before its solve, while they are in cache. Rounding can push the
+    /// exact value 0 slightly negative; results are clamped at 0.
     #[must_use]
     pub fn variance_at(&self, xs: &[[f64; 3]]) -> Vec<f64> {
         let n = self.len();
@@ -467,23 +481,22 @@ impl GpSurface {
         let ones = vec![1.0; n];
         let ev = FieldEvaluator::from_parts(&self.points, &ones, self.prior, self.kernel.radius_m());
         let stride = ev.column_stride();
-        let factor = self.factor();
-        let mut out = vec![0.0; xs.len()];
-        out.par_chunks_mut(VARIANCE_BLOCK).zip(xs.par_chunks(VARIANCE_BLOCK)).for_each(|(o, x)| {
-            let mut buf = vec![0.0; stride * x.len()];
-            ev.kernel_columns(x, &mut buf);
-            let ks = faer::MatMut::from_column_major_slice_with_stride_mut(&mut buf, n, x.len(), stride);
-            faer::linalg::triangular_solve::solve_lower_triangular_in_place(factor, ks, Par::Seq);
-            for (v, col) in o.iter_mut().zip(buf.chunks_exact(stride)) {
-                *v = (1.0 - col[..n].iter().map(|w| w * w).sum::<f64>()).max(0.0);
-            }
+        // The packing follows every change of the factor (see `refresh_weights`); a fresh
+        // one if that ever lagged.
+        let fresh;
+        let packed = if self.packed_from == usize::MAX && self.packed.len() == n {
+            &self.packed
+        } else {
+            fresh = PackedFactor::pack(self.factor());
+            &fresh
+        };
+        let norms = packed.squared_norms(xs.len(), stride, |first, out| {
+            let count = out.len() / stride;
+            ev.kernel_columns(&xs[first..first + count], out);
         });
-        out
+        norms.into_iter().map(|s| (1.0 - s).max(0.0)).collect()
     }
 }
-
-/// Points per variance block: the block's kernel columns (N × block) stay in L2.
-const VARIANCE_BLOCK: usize = 96;
 
 /// K(a, b) as an |a| × |b| matrix, built column by column with the SIMD evaluator.
 fn kernel_block(a: &[[f64; 3]], b: &[[f64; 3]], kernel: ThinPlate) -> Mat<f64> {

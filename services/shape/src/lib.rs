@@ -7,7 +7,8 @@
 //! meshed by marching cubes with outward normals ([`mc`]), with the posterior variance at
 //! every vertex ([`variance`]).
 //!
-//! Owns: the GP and its incremental Cholesky factor ([`gp`]), the fast mean evaluator
+//! Owns: the GP and its incremental Cholesky factor ([`gp`]), the exact variance's
+//! forward-substitution kernel ([`forward`]), the fast mean evaluator
 //! ([`eval`]), surface extraction, meshes and their checks ([`mesh`]), the PLY writer
 //! ([`ply`]), the contacts CSV reader ([`contacts_csv`]) and the paper's box scene with the
 //! Chamfer metric used by tests and benchmarks ([`scene`]).
@@ -22,6 +23,7 @@ pub mod contacts_csv;
 pub mod error;
 pub mod estimator;
 pub mod eval;
+pub mod forward;
 pub mod gp;
 pub mod grid;
 pub mod kernel;

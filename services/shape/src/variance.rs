@@ -1,6 +1,7 @@
 //! Posterior variance at the mesh vertices (equation (2)), and its colour map.
 //!
-//! Exact: σ²(x) = 1 − |L⁻¹ k(x)|² with the factor of all N contacts, N² flops per vertex.
+//! Exact: σ²(x) = 1 − |L⁻¹ k(x)|² with the factor of all N contacts, N² flops per vertex
+//! ([`crate::forward`]).
 //! Approximate ([`VarianceMode::Local`]): the vertices are grouped in cubes of
 //! [`LOCAL_CELL_M`]; each cube conditions on the [`LOCAL_CONTACTS`] contacts nearest its
 //! centre plus [`LOCAL_ANCHORS`] contacts spread over the whole set (farthest-point order,
@@ -23,7 +24,8 @@ use crate::{eval::FieldEvaluator, gp::GpSurface, kernel::distance};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum VarianceMode {
-    /// One triangular solve per vertex (N² flops each), batched as BLAS-3.
+    /// One forward substitution per vertex (N²/2 multiply-adds each), in register tiles
+    /// ([`crate::forward`]).
     #[default]
     Exact,
     /// Conditioned, per cube of vertices, on the nearest [`LOCAL_CONTACTS`] contacts: an

@@ -96,6 +96,22 @@ fn incremental_adds_and_removals_equal_a_fresh_fit() {
     for (j, p) in at.iter().enumerate() {
         assert!((inc.mean(*p) - mean[j]).abs() < 1e-9);
     }
+    // After a reset the factor (and its packing for the variance) starts again.
+    inc.reset();
+    inc.add_batch(&kept[50..70]);
+    let mut fresh = GpSurface::new(config(0.41, 1e-4), prior).expect("gp");
+    fresh.add_batch(&kept[50..70]);
+    let (va, vb) = (inc.variance_at(&at), fresh.variance_at(&at));
+    let (_, var) = dense_posterior(&kept[50..70], &prior, 0.41, 1e-4, &at);
+    for j in 0..at.len() {
+        assert!(
+            (va[j] - vb[j]).abs() < 1e-9 && (va[j] - var[j]).abs() < 1e-9,
+            "point {j}: {} {} {}",
+            va[j],
+            vb[j],
+            var[j]
+        );
+    }
 }
 
 #[test]
