@@ -14,7 +14,7 @@
 //! diagonal keeps the factorisation defined when σ² is tiny, and the number of contacts is
 //! capped by a [`CapPolicy`].
 
-use faer::{Mat, MatRef, Par, Side};
+use faer::{Mat, MatMut, MatRef, Par};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -358,12 +358,14 @@ impl GpSurface {
         if n > 0 {
             faer::linalg::matmul::matmul(s.as_mut(), faer::Accum::Add, w.transpose(), w.as_ref(), -1.0, Par::Seq);
         }
-        let l22 = factor_small_or_faer(&s, new, diag)?;
-        // Commit: rows n..n+b (column-major copies; the upper triangle stays zero).
-        self.chol.as_mut().submatrix_mut(n, 0, b, n).copy_from(w.transpose());
+        // The new diagonal block is factored where it will stay: rows n..n+b of the
+        // capacity matrix are past the factor, so a failure leaves the factor as it was.
         let mut block = self.chol.as_mut().submatrix_mut(n, n, b, b);
         block.fill(0.0);
-        block.copy_from_triangular_lower(l22.as_ref());
+        block.copy_from_triangular_lower(s.as_ref());
+        factor_in_place(block, new, diag)?;
+        // Commit: rows n..n+b (column-major copies; the upper triangle stays zero).
+        self.chol.as_mut().submatrix_mut(n, 0, b, n).copy_from(w.transpose());
         self.chol.as_mut().submatrix_mut(0, n, n, b).fill(0.0);
         self.points.extend_from_slice(new);
         self.packed_from = self.packed_from.min(n);
@@ -523,39 +525,49 @@ fn within_spacing_hint(p: [f64; 3], q: [f64; 3], spacing: f64) -> bool {
     d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < spacing * spacing * (1.0 + 1e-9)
 }
 
-/// Cholesky of the (small or large) Schur complement; errors name the offending contact.
-fn factor_small_or_faer(s: &Mat<f64>, new: &[[f64; 3]], diag: f64) -> Result<Mat<f64>, ShapeError> {
+/// Cholesky, in place, of the Schur complement held in the lower triangle of `s` (zero
+/// above); errors name the offending contact. Small blocks (the usual few contacts) by the
+/// textbook loop, large ones (a bulk fit) by faer's blocked factorisation.
+fn factor_in_place(mut s: MatMut<'_, f64>, new: &[[f64; 3]], diag: f64) -> Result<(), ShapeError> {
     let b = s.nrows();
     // A pivot below this is rounding noise: the point is (numerically) already explained.
     let min_pivot_sq = 0.5 * diag;
     if b > SMALL_BLOCK {
-        let llt = s.as_ref().llt(Side::Lower).map_err(|_| ShapeError::IllConditioned { point: new[0], pivot: 0.0 })?;
-        let l = llt.L().to_owned();
+        use faer::linalg::cholesky::llt::factor::{LltRegularization, cholesky_in_place, cholesky_in_place_scratch};
+        let par = faer::get_global_parallelism();
+        let mut mem = faer::dyn_stack::MemBuffer::new(cholesky_in_place_scratch::<f64>(b, par, Default::default()));
+        let stack = faer::dyn_stack::MemStack::new(&mut mem);
+        cholesky_in_place(s.as_mut(), LltRegularization::default(), par, stack, Default::default())
+            .map_err(|_| ShapeError::IllConditioned { point: new[0], pivot: 0.0 })?;
+        // The blocked factorisation uses the upper triangle as scratch: the factor is zero
+        // there.
+        for j in 1..b {
+            s.as_mut().col_mut(j).subrows_mut(0, j).fill(0.0);
+        }
         for j in 0..b {
-            if l[(j, j)] * l[(j, j)] < min_pivot_sq {
-                return Err(ShapeError::IllConditioned { point: new[j], pivot: l[(j, j)] });
+            if s[(j, j)] * s[(j, j)] < min_pivot_sq {
+                return Err(ShapeError::IllConditioned { point: new[j], pivot: s[(j, j)] });
             }
         }
-        return Ok(l);
+        return Ok(());
     }
-    let mut l = Mat::<f64>::zeros(b, b);
     for j in 0..b {
         let mut d = s[(j, j)];
         for k in 0..j {
-            d -= l[(j, k)] * l[(j, k)];
+            d -= s[(j, k)] * s[(j, k)];
         }
         if d.is_nan() || d < min_pivot_sq {
             return Err(ShapeError::IllConditioned { point: new[j], pivot: d.max(0.0).sqrt() });
         }
         let d = d.sqrt();
-        l[(j, j)] = d;
+        s[(j, j)] = d;
         for i in j + 1..b {
             let mut v = s[(i, j)];
             for k in 0..j {
-                v -= l[(i, k)] * l[(j, k)];
+                v -= s[(i, k)] * s[(j, k)];
             }
-            l[(i, j)] = v / d;
+            s[(i, j)] = v / d;
         }
     }
-    Ok(l)
+    Ok(())
 }

@@ -87,6 +87,15 @@ fn incremental_adds_and_removals_equal_a_fresh_fit() {
     let mut fresh = GpSurface::new(config(0.41, 1e-4), prior).expect("gp");
     fresh.add_batch(&kept);
     assert_eq!(inc.points(), fresh.points());
+    // A bulk fit (86 contacts: the blocked factorisation, in place) leaves zeros above the
+    // diagonal, as the incremental one does.
+    for l in [inc.factor(), fresh.factor()] {
+        for j in 0..l.ncols() {
+            for i in 0..j {
+                assert_eq!(l[(i, j)], 0.0, "factor ({i}, {j}) above the diagonal");
+            }
+        }
+    }
     let (va, vb) = (inc.variance_at(&at), fresh.variance_at(&at));
     for (j, p) in at.iter().enumerate() {
         assert!((inc.mean(*p) - fresh.mean(*p)).abs() < 1e-9);
