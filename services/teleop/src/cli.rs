@@ -568,10 +568,22 @@ pub struct BenchRecorderArgs {
     /// session a client of its site's router, as the compose deployment runs them).
     #[arg(long, value_enum, default_value = "peer")]
     pub topology: BenchTopology,
+    /// What the recorder records: `synthetic` (publishers at the system's rates and stand-ins
+    /// for the subscribers, in this process) or `demo` (`teleop demo` itself, a child process,
+    /// its trial run by the autopilot: the CPU of its control services, thread by thread,
+    /// apart from the digital twin's and the operator's; peer topology only).
+    #[arg(long, value_enum, default_value = "synthetic")]
+    pub load: BenchLoad,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum BenchTopology {
     Peer,
     Routed,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BenchLoad {
+    Synthetic,
+    Demo,
 }

@@ -19,6 +19,10 @@
 //! that the publishing process serialises and writes. `--topology routed` is the deployment's:
 //! each session a client of its site's router, which fans messages out; there the recorder's
 //! transport costs the routers (measured and printed) rather than the control services.
+//!
+//! `--load demo` measures `teleop demo` itself instead ([`super::bench_recorder_demo`]): the
+//! system's own services under its own trial, where the synthetic stand-ins do none of the
+//! services' work and so make the recorder's share look larger.
 
 use std::{
     collections::BTreeMap,
@@ -38,7 +42,7 @@ use teleop_bus::{Bus, BusConfig, Publisher, Site, SubscribeOptions, Subscriber, 
 use teleop_msgs::{Stamped, v1};
 
 use crate::{
-    cli::{BenchRecorderArgs, BenchTopology},
+    cli::{BenchLoad, BenchRecorderArgs, BenchTopology},
     commands::record::cpu_s_of,
     runtime,
 };
@@ -254,7 +258,7 @@ struct HeaderOnly {
 }
 
 /// Per stream, the sequence numbers missing between the first and last recorded (per source).
-fn gaps_in(dir: &Path) -> anyhow::Result<(u64, u64, BTreeMap<String, u64>)> {
+pub(super) fn gaps_in(dir: &Path) -> anyhow::Result<(u64, u64, BTreeMap<String, u64>)> {
     let mut seqs: BTreeMap<(String, String), Vec<u64>> = BTreeMap::new();
     let mut messages = 0;
     let mut bytes = 0;
@@ -278,7 +282,13 @@ fn gaps_in(dir: &Path) -> anyhow::Result<(u64, u64, BTreeMap<String, u64>)> {
     Ok((messages, bytes, gaps))
 }
 
-fn spawn_recorder(port: u16, mode: &str, dir: &Path, stats: &Path, duration_s: f64) -> anyhow::Result<Child> {
+pub(super) fn spawn_recorder(
+    port: u16,
+    mode: &str,
+    dir: &Path,
+    stats: &Path,
+    duration_s: f64,
+) -> anyhow::Result<Child> {
     let exe = std::env::current_exe().context("locating the teleop binary")?;
     Command::new(exe)
         .args(["record", "--site", "follower", "--mode", mode, "-e", &format!("tcp/127.0.0.1:{port}"), "--out"])
@@ -362,7 +372,7 @@ async fn open_client(site: Site, port: u16, queue: Option<u8>) -> anyhow::Result
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+pub(super) fn median(mut v: Vec<f64>) -> f64 {
     v.retain(|x| x.is_finite());
     if v.is_empty() {
         return f64::NAN;
@@ -372,6 +382,9 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 pub fn run(args: BenchRecorderArgs) -> anyhow::Result<()> {
+    if args.load == BenchLoad::Demo {
+        return super::bench_recorder_demo::run(&args);
+    }
     if args.seconds < 2.0 || args.blocks == 0 {
         bail!("--seconds must be at least 2 and --blocks at least 1");
     }

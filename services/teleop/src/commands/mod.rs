@@ -8,6 +8,7 @@ mod bench_kinematics;
 mod bench_latency;
 mod bench_leader;
 mod bench_recorder;
+mod bench_recorder_demo;
 mod bench_vr;
 mod demo;
 mod experiment;
