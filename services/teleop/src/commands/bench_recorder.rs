@@ -282,6 +282,15 @@ pub(super) fn gaps_in(dir: &Path) -> anyhow::Result<(u64, u64, BTreeMap<String, 
     Ok((messages, bytes, gaps))
 }
 
+/// The messages `teleop record` dropped at its intake, summed over its streams, from its
+/// `--stats-json` file.
+pub(super) fn recorder_dropped(stats: &Path) -> anyhow::Result<Option<u64>> {
+    let text = std::fs::read_to_string(stats).with_context(|| format!("reading {}", stats.display()))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", stats.display()))?;
+    Ok(json["streams"].as_object().map(|s| s.values().map(|v| v["dropped_at_intake"].as_u64().unwrap_or(0)).sum()))
+}
+
 pub(super) fn spawn_recorder(
     port: u16,
     mode: &str,
@@ -475,8 +484,7 @@ pub fn run(args: BenchRecorderArgs) -> anyhow::Result<()> {
                 block.recorded_messages = Some(messages);
                 block.recorded_bytes = Some(bytes);
                 block.gaps = Some(gaps);
-                let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats)?)?;
-                block.recorder_dropped = json["streams"].as_object().map(|s| s.values().map(|v| v["dropped_at_intake"].as_u64().unwrap_or(0)).sum());
+                block.recorder_dropped = recorder_dropped(&stats)?;
                 if keep.is_none() {
                     let _ = std::fs::remove_dir_all(&dir);
                 }

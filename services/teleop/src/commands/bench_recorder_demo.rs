@@ -25,7 +25,7 @@ use std::{
 
 use anyhow::{Context as _, bail};
 
-use super::bench_recorder::{gaps_in, median, spawn_recorder};
+use super::bench_recorder::{gaps_in, median, recorder_dropped, spawn_recorder};
 use crate::{
     cli::{BenchRecorderArgs, BenchTopology},
     commands::record::cpu_s_of,
@@ -178,9 +178,7 @@ fn measure(k: usize, seconds: f64, work: &Path, keep: bool) -> anyhow::Result<Ru
         let (messages, _, gaps) = gaps_in(&dir)?;
         run.recorded_messages = Some(messages);
         run.gaps = Some(gaps);
-        let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats)?)?;
-        run.recorder_dropped =
-            json["streams"].as_object().map(|s| s.values().map(|v| v["dropped_at_intake"].as_u64().unwrap_or(0)).sum());
+        run.recorder_dropped = recorder_dropped(&stats)?;
         if !keep {
             let _ = std::fs::remove_dir_all(&dir);
         }
