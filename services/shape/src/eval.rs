@@ -759,7 +759,7 @@ fn taylor_split_impl<S: Simd, const THIRD: bool>(
     // are not on the path of the sums: the roots first, into a buffer in L1; then value,
     // gradient and Hessian; then the third-order terms.
     let mut roots = vec![(zero, zero); cx.len()];
-    for ((((&xc, &yc), zc), slot), _) in cx.iter().zip(cy).zip(cz).zip(roots.iter_mut()).zip(cu) {
+    for (((&xc, &yc), zc), slot) in cx.iter().zip(cy).zip(cz).zip(roots.iter_mut()) {
         let (dx, dy, dz) = offsets((&xc, &yc), zc);
         let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
         *slot = root(r2);

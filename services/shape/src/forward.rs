@@ -7,7 +7,8 @@
 //! memory, panel by panel, and re-reads it for each update. Here a tile of
 //! [`TILE_ROWS`] rows of L × [`TILE_VECTORS`] SIMD vectors of vertices is kept in registers:
 //! for each panel of rows the tile's accumulators start from k, take the products with the
-//! solution rows already found (read from a small per-tile buffer in L1), solve the panel's
+//! solution rows already found (the tile's kernel values, overwritten by the solution as it
+//! is found: a few tens of kB per tile, in L1 or L2), solve the panel's
 //! small diagonal block in registers, and fold the squares of the new rows into each
 //! vertex's norm. The arithmetic is the forward substitution's, in the same order within
 //! each row (the rounding differs from a blocked solve's only in the order of the sums).
@@ -38,7 +39,7 @@ const TILES_PER_TASK: usize = 8;
 /// L in panels of [`TILE_ROWS`] rows: panel p holds rows p·T..p·T+T over the columns
 /// 0..p·T (column by column, the T entries of a column adjacent, negated), then its diagonal
 /// block (row by row, the strictly lower entries negated), then the reciprocals of the
-/// diagonal. Rows past n are identity rows.
+/// diagonal. Rows past n are zero, reciprocal included: their solution is 0.
 #[derive(Debug, Clone)]
 pub struct PackedFactor {
     n: usize,
