@@ -358,6 +358,32 @@ impl FieldEvaluator {
         self.arch.dispatch(ColumnsOp { ev: self, xs, out });
     }
 
+    /// The kernel vectors of `xs` in the tile layout of the variance kernel
+    /// ([`crate::forward`]): the points in tiles of `tile` (a multiple of the SIMD width; the
+    /// last tile padded with its last point), and per tile, row i (contact i, i < `rows`)
+    /// holding k(|x − pᵢ|) for the tile's points side by side: `out[t·rows·tile + i·tile + v]`.
+    /// Rows from the contact count up to `rows` are left as they are (zero for the caller).
+    pub fn kernel_tiles(&self, xs: &[[f64; 3]], tile: usize, rows: usize, out: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(simd) = self.v4 {
+            return simd.vectorize(
+                #[inline(always)]
+                || {
+                    tiles_impl(
+                        simd,
+                        self,
+                        xs,
+                        (tile, rows),
+                        out,
+                        #[inline(always)]
+                        |r2| v4_root(simd, r2),
+                    )
+                },
+            );
+        }
+        self.arch.dispatch(TilesOp { ev: self, xs, tile, rows, out });
+    }
+
     /// Rows per column of [`Self::kernel_columns`]: the contact count padded.
     #[must_use]
     pub fn column_stride(&self) -> usize {
@@ -709,6 +735,85 @@ impl WithSimd for ColumnsOp<'_> {
     }
 }
 
+#[inline(always)]
+fn tiles_impl<S: Simd>(
+    simd: S,
+    ev: &FieldEvaluator,
+    xs: &[[f64; 3]],
+    (tile, rows): (usize, usize),
+    out: &mut [f64],
+    root: impl Fn(S::f64s) -> (S::f64s, S::f64s),
+) {
+    let lanes = S::F64_LANES;
+    let n = ev.n.min(rows);
+    if xs.is_empty() || n == 0 || tile == 0 || tile % lanes != 0 {
+        // No SIMD-shaped tile (never the variance kernel's): one point at a time.
+        for (j, x) in xs.iter().enumerate() {
+            let p = ev.relative(*x);
+            let base = (j / tile.max(1)) * rows * tile + j % tile.max(1);
+            for i in 0..n {
+                let d = [p[0] - ev.cx[i], p[1] - ev.cy[i], p[2] - ev.cz[i]];
+                let s = ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() * ev.inv_radius).min(1.0);
+                out[base + i * tile] = s * s * (2.0 * s - 3.0) + 1.0;
+            }
+        }
+        return;
+    }
+    let one = simd.splat_f64s(1.0);
+    let two = simd.splat_f64s(2.0);
+    let minus_three = simd.splat_f64s(-3.0);
+    let inv_r = simd.splat_f64s(ev.inv_radius);
+    let (mut vx, mut vy, mut vz) = (vec![0.0; tile], vec![0.0; tile], vec![0.0; tile]);
+    for (t, points) in xs.chunks(tile).enumerate() {
+        for v in 0..tile {
+            let p = ev.relative(points[v.min(points.len() - 1)]);
+            (vx[v], vy[v], vz[v]) = (p[0], p[1], p[2]);
+        }
+        let (px, _) = S::as_simd_f64s(&vx);
+        let (py, _) = S::as_simd_f64s(&vy);
+        let (pz, _) = S::as_simd_f64s(&vz);
+        let tile_out = &mut out[t * rows * tile..(t + 1) * rows * tile];
+        for (i, row) in tile_out.chunks_exact_mut(tile).take(n).enumerate() {
+            let (cx, cy, cz) = (simd.splat_f64s(ev.cx[i]), simd.splat_f64s(ev.cy[i]), simd.splat_f64s(ev.cz[i]));
+            let (row, _) = S::as_mut_simd_f64s(row);
+            for (((slot, &x), &y), &z) in row.iter_mut().zip(px).zip(py).zip(pz) {
+                let dx = simd.sub_f64s(x, cx);
+                let dy = simd.sub_f64s(y, cy);
+                let dz = simd.sub_f64s(z, cz);
+                let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
+                let (r, _) = root(r2);
+                let s = simd.min_f64s(simd.mul_f64s(r, inv_r), one);
+                *slot = simd.mul_add_f64s(simd.mul_f64s(s, s), simd.mul_add_f64s(two, s, minus_three), one);
+            }
+        }
+    }
+}
+
+struct TilesOp<'a> {
+    ev: &'a FieldEvaluator,
+    xs: &'a [[f64; 3]],
+    tile: usize,
+    rows: usize,
+    out: &'a mut [f64],
+}
+
+impl WithSimd for TilesOp<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        tiles_impl(
+            simd,
+            self.ev,
+            self.xs,
+            (self.tile, self.rows),
+            self.out,
+            #[inline(always)]
+            |r2| exact_root(simd, r2),
+        );
+    }
+}
+
 /// Value, gradient and Hessian of the kernel sum at a block centre, and the weight mass of
 /// the contacts whose support covers the whole block (smooth) or may end inside it (far).
 #[derive(Debug, Clone, Copy, Default)]
@@ -960,6 +1065,32 @@ mod tests {
 
     use super::*;
     use crate::{bench::BenchScene, gp::GpSurface};
+
+    /// The tile layout holds the kernel vectors `kernel_columns` gives, for tiles of the SIMD
+    /// width and others, the last tile partial.
+    #[test]
+    fn kernel_tiles_hold_the_kernel_columns() {
+        let scene = BenchScene::paper_o1();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let contacts = scene.contacts(37, 2);
+        let ones = vec![1.0; contacts.len()];
+        let ev = FieldEvaluator::from_parts(&contacts, &ones, scene.prior, 0.4);
+        let xs: Vec<[f64; 3]> = (0..45).map(|_| [0, 1, 2].map(|_| rng.random_range(-0.15..0.15))).collect();
+        let stride = ev.column_stride();
+        let mut cols = vec![0.0; stride * xs.len()];
+        ev.kernel_columns(&xs, &mut cols);
+        for (tile, rows) in [(8, 42), (16, 37), (3, 40)] {
+            let mut out = vec![0.0; xs.len().div_ceil(tile) * rows * tile];
+            ev.kernel_tiles(&xs, tile, rows, &mut out);
+            for j in 0..xs.len() {
+                for i in 0..rows {
+                    let got = out[(j / tile) * rows * tile + i * tile + j % tile];
+                    let want = if i < contacts.len() { cols[j * stride + i] } else { 0.0 };
+                    assert!((got - want).abs() <= 1e-15, "tile {tile}, point {j}, contact {i}: {got} against {want}");
+                }
+            }
+        }
+    }
 
     /// The enclosure holds at every sampled point of many boxes, near and far from the
     /// contacts, of the sizes the narrow band uses and larger.

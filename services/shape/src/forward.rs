@@ -21,7 +21,10 @@
 //! Measured side by side on this project's 2-core AVX2 machine (the bench's box, 64³,
 //! ~3 080 vertices, the kernel vectors' construction included in both): N = 300, faer's
 //! blocked solve 7.1–7.4 ms, this kernel 5.5–6.1 ms (×0.79–0.81); N = 1000, 64–79 ms against
-//! 50–60 ms (×0.76–0.80). The inner loop is two loads, six broadcasts and twelve fused
+//! 50–60 ms (×0.76–0.80). The kernel vectors are built straight into the tiles
+//! ([`crate::eval::FieldEvaluator::kernel_tiles`]): against building them vector by vector
+//! and transposing, side by side, ×0.89–0.92 at N = 300 and ×0.92–0.95 at N = 1000, the same
+//! results to the bit. The inner loop is two loads, six broadcasts and twelve fused
 //! multiply-adds per column of a panel, at about 60 % of the cores' multiply-add peak.
 
 use faer::MatRef;
@@ -83,32 +86,23 @@ impl PackedFactor {
         self.n == 0
     }
 
-    /// |L⁻¹ k|² for `m` kernel vectors. `columns(first, out)` writes the vectors
-    /// first..first + count (count = `out.len() / stride`) one after another, `stride` apart;
-    /// the first n entries of each are read. The vectors are shared out over the threads in
-    /// tasks of [`TILES_PER_TASK`] tiles.
+    /// |L⁻¹ k|² for `m` kernel vectors. `tiles(first, count, tile, rows, out)` writes the
+    /// vectors first..first + count into `out` (zeroed) in tiles of `tile` vectors: entry i of
+    /// vector first + j at `(j / tile)·rows·tile + i·tile + j % tile`, for i below the factor's
+    /// n (`rows` is n padded; slots past `count` in the last tile may hold anything finite).
+    /// The vectors are shared out over the threads in tasks of [`TILES_PER_TASK`] tiles.
     #[must_use]
-    pub fn squared_norms(&self, m: usize, stride: usize, columns: impl Fn(usize, &mut [f64]) + Sync) -> Vec<f64> {
+    pub fn squared_norms(&self, m: usize, tiles: impl Fn(usize, usize, usize, usize, &mut [f64]) + Sync) -> Vec<f64> {
         let arch = pulp::Arch::new();
         let tile = TILE_VECTORS * arch.dispatch(Lanes);
         let task = tile * TILES_PER_TASK;
-        let n = self.n;
-        let padded = n.div_ceil(TILE_ROWS) * TILE_ROWS;
+        let padded = self.n.div_ceil(TILE_ROWS) * TILE_ROWS;
         let mut out = vec![0.0; m];
         out.par_chunks_mut(task).enumerate().for_each(|(t, o)| {
-            let mut cols = vec![0.0; stride * o.len()];
-            columns(t * task, &mut cols);
-            // Each tile's kernel values row by row (the tile's vertices adjacent), zero past
-            // the vertices and past row n.
-            let tiles = o.len().div_ceil(tile);
-            let mut kt = vec![0.0; tiles * padded * tile];
-            for (j, col) in cols.chunks_exact(stride).enumerate() {
-                let base = (j / tile) * padded * tile + j % tile;
-                for (row, v) in col[..n].iter().enumerate() {
-                    kt[base + row * tile] = *v;
-                }
-            }
-            let mut norms = vec![0.0; tiles * tile];
+            let count = o.len().div_ceil(tile);
+            let mut kt = vec![0.0; count * padded * tile];
+            tiles(t * task, o.len(), tile, padded, &mut kt);
+            let mut norms = vec![0.0; count * tile];
             arch.dispatch(TaskNorms { factor: self, kt: &mut kt, tile_len: padded * tile, norms: &mut norms });
             o.copy_from_slice(&norms[..o.len()]);
         });
@@ -281,9 +275,12 @@ mod tests {
                 let x = ((i * 7919) % 113) as f64 / 113.0 - 0.3;
                 *v = x;
             }
-            let got = packed.squared_norms(m, stride, |first, out| {
-                let len = out.len();
-                out.copy_from_slice(&k[first * stride..first * stride + len]);
+            let got = packed.squared_norms(m, |first, count, tile, rows, out| {
+                for j in 0..count {
+                    for i in 0..n {
+                        out[(j / tile) * rows * tile + i * tile + j % tile] = k[(first + j) * stride + i];
+                    }
+                }
             });
             for j in 0..m {
                 let mut col = Mat::<f64>::from_fn(n, 1, |i, _| k[j * stride + i]);

@@ -482,7 +482,6 @@ impl GpSurface {
         }
         let ones = vec![1.0; n];
         let ev = FieldEvaluator::from_parts(&self.points, &ones, self.prior, self.kernel.radius_m());
-        let stride = ev.column_stride();
         // The packing follows every change of the factor (see `refresh_weights`); a fresh
         // one if that ever lagged.
         let fresh;
@@ -492,9 +491,8 @@ impl GpSurface {
             fresh = PackedFactor::pack(self.factor());
             &fresh
         };
-        let norms = packed.squared_norms(xs.len(), stride, |first, out| {
-            let count = out.len() / stride;
-            ev.kernel_columns(&xs[first..first + count], out);
+        let norms = packed.squared_norms(xs.len(), |first, count, tile, rows, out| {
+            ev.kernel_tiles(&xs[first..first + count], tile, rows, out);
         });
         norms.into_iter().map(|s| (1.0 - s).max(0.0)).collect()
     }
