@@ -99,10 +99,10 @@ impl PackedFactor {
         let padded = self.n.div_ceil(TILE_ROWS) * TILE_ROWS;
         let mut out = vec![0.0; m];
         out.par_chunks_mut(task).enumerate().for_each(|(t, o)| {
-            let count = o.len().div_ceil(tile);
-            let mut kt = vec![0.0; count * padded * tile];
+            let task_tiles = o.len().div_ceil(tile);
+            let mut kt = vec![0.0; task_tiles * padded * tile];
             tiles(t * task, o.len(), tile, padded, &mut kt);
-            let mut norms = vec![0.0; count * tile];
+            let mut norms = vec![0.0; task_tiles * tile];
             arch.dispatch(TaskNorms { factor: self, kt: &mut kt, tile_len: padded * tile, norms: &mut norms });
             o.copy_from_slice(&norms[..o.len()]);
         });
