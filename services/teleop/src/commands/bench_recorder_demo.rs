@@ -190,6 +190,9 @@ pub fn run(args: &BenchRecorderArgs) -> anyhow::Result<()> {
     if args.topology != BenchTopology::Peer {
         bail!("--load demo runs `teleop demo`, whose sites meet as peers: use --topology peer");
     }
+    if args.tx_queue_batches.is_some() {
+        bail!("--tx-queue-batches sets the synthetic load's sessions; `teleop demo` uses the bus default");
+    }
     if !Path::new("/proc/self/task").is_dir() {
         bail!("--load demo reads the demo's CPU thread by thread from /proc (Linux only)");
     }
