@@ -554,9 +554,6 @@ fn values_impl<S: Simd>(
     let (cz, _) = S::as_simd_f64s(&ev.cz);
     let (al, _) = S::as_simd_f64s(&ev.alpha);
     let (cu, _) = S::as_simd_f64s(&ev.cubic);
-    let one = simd.splat_f64s(1.0);
-    let two = simd.splat_f64s(2.0);
-    let minus_three = simd.splat_f64s(-3.0);
     let inv_r = simd.splat_f64s(ev.inv_radius);
     for (x, o) in xs.iter().zip(out.iter_mut()) {
         let p = ev.relative(*x);
@@ -579,11 +576,7 @@ fn values_impl<S: Simd>(
                 let dx = simd.sub_f64s(px, xc);
                 let dy = simd.sub_f64s(py, yc);
                 let dz = simd.sub_f64s(pz, zc);
-                let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
-                let (r, _) = root(r2);
-                let s = simd.min_f64s(simd.mul_f64s(r, inv_r), one);
-                let k = simd.mul_add_f64s(simd.mul_f64s(s, s), simd.mul_add_f64s(two, s, minus_three), one);
-                acc = simd.mul_add_f64s(ai, k, acc);
+                acc = simd.mul_add_f64s(ai, kernel_of_offsets(simd, (dx, dy, dz), inv_r, &root), acc);
             }
             simd.reduce_sum_f64s(acc)
         };
@@ -691,9 +684,6 @@ fn columns_impl<S: Simd>(
     let (cx, _) = S::as_simd_f64s(&ev.cx);
     let (cy, _) = S::as_simd_f64s(&ev.cy);
     let (cz, _) = S::as_simd_f64s(&ev.cz);
-    let one = simd.splat_f64s(1.0);
-    let two = simd.splat_f64s(2.0);
-    let minus_three = simd.splat_f64s(-3.0);
     let inv_r = simd.splat_f64s(ev.inv_radius);
     for (x, col) in xs.iter().zip(out.chunks_exact_mut(stride)) {
         let p = ev.relative(*x);
@@ -702,13 +692,8 @@ fn columns_impl<S: Simd>(
         let pz = simd.splat_f64s(p[2]);
         let (col, _) = S::as_mut_simd_f64s(col);
         for (((&xc, &yc), &zc), slot) in cx.iter().zip(cy).zip(cz).zip(col.iter_mut()) {
-            let dx = simd.sub_f64s(px, xc);
-            let dy = simd.sub_f64s(py, yc);
-            let dz = simd.sub_f64s(pz, zc);
-            let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
-            let (r, _) = root(r2);
-            let s = simd.min_f64s(simd.mul_f64s(r, inv_r), one);
-            *slot = simd.mul_add_f64s(simd.mul_f64s(s, s), simd.mul_add_f64s(two, s, minus_three), one);
+            let d = (simd.sub_f64s(px, xc), simd.sub_f64s(py, yc), simd.sub_f64s(pz, zc));
+            *slot = kernel_of_offsets(simd, d, inv_r, &root);
         }
     }
 }
@@ -735,6 +720,23 @@ impl WithSimd for ColumnsOp<'_> {
     }
 }
 
+/// k(|d|) for a SIMD vector of offsets d = x − p: 1 + s²(2s − 3), s = min(|d|/R, 1)
+/// (`inv_r` = 1/R splatted): the one formula of the kernel values, the grid's clamped sum and
+/// the variance's kernel vectors.
+#[inline(always)]
+fn kernel_of_offsets<S: Simd>(
+    simd: S,
+    (dx, dy, dz): (S::f64s, S::f64s, S::f64s),
+    inv_r: S::f64s,
+    root: &impl Fn(S::f64s) -> (S::f64s, S::f64s),
+) -> S::f64s {
+    let one = simd.splat_f64s(1.0);
+    let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
+    let (r, _) = root(r2);
+    let s = simd.min_f64s(simd.mul_f64s(r, inv_r), one);
+    simd.mul_add_f64s(simd.mul_f64s(s, s), simd.mul_add_f64s(simd.splat_f64s(2.0), s, simd.splat_f64s(-3.0)), one)
+}
+
 #[inline(always)]
 fn tiles_impl<S: Simd>(
     simd: S,
@@ -744,24 +746,29 @@ fn tiles_impl<S: Simd>(
     out: &mut [f64],
     root: impl Fn(S::f64s) -> (S::f64s, S::f64s),
 ) {
-    let lanes = S::F64_LANES;
-    let n = ev.n.min(rows);
-    if xs.is_empty() || n == 0 || tile == 0 || tile % lanes != 0 {
-        // No SIMD-shaped tile (never the variance kernel's): one point at a time.
-        for (j, x) in xs.iter().enumerate() {
-            let p = ev.relative(*x);
-            let base = (j / tile.max(1)) * rows * tile + j % tile.max(1);
-            for i in 0..n {
-                let d = [p[0] - ev.cx[i], p[1] - ev.cy[i], p[2] - ev.cz[i]];
-                let s = ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() * ev.inv_radius).min(1.0);
-                out[base + i * tile] = s * s * (2.0 * s - 3.0) + 1.0;
-            }
-        }
+    if xs.is_empty() || ev.n.min(rows) == 0 || tile == 0 {
         return;
     }
-    let one = simd.splat_f64s(1.0);
-    let two = simd.splat_f64s(2.0);
-    let minus_three = simd.splat_f64s(-3.0);
+    if tile % S::F64_LANES == 0 {
+        tiles_in_lanes(simd, ev, xs, (tile, rows), out, root);
+    } else {
+        // A tile narrower than the SIMD width (never the variance kernel's): one lane.
+        let scalar = pulp::Scalar::new();
+        tiles_in_lanes(scalar, ev, xs, (tile, rows), out, |r2| exact_root(scalar, r2));
+    }
+}
+
+/// [`tiles_impl`] for a tile that is a whole number of SIMD vectors.
+#[inline(always)]
+fn tiles_in_lanes<S: Simd>(
+    simd: S,
+    ev: &FieldEvaluator,
+    xs: &[[f64; 3]],
+    (tile, rows): (usize, usize),
+    out: &mut [f64],
+    root: impl Fn(S::f64s) -> (S::f64s, S::f64s),
+) {
+    let n = ev.n.min(rows);
     let inv_r = simd.splat_f64s(ev.inv_radius);
     let (mut vx, mut vy, mut vz) = (vec![0.0; tile], vec![0.0; tile], vec![0.0; tile]);
     for (t, points) in xs.chunks(tile).enumerate() {
@@ -777,13 +784,8 @@ fn tiles_impl<S: Simd>(
             let (cx, cy, cz) = (simd.splat_f64s(ev.cx[i]), simd.splat_f64s(ev.cy[i]), simd.splat_f64s(ev.cz[i]));
             let (row, _) = S::as_mut_simd_f64s(row);
             for (((slot, &x), &y), &z) in row.iter_mut().zip(px).zip(py).zip(pz) {
-                let dx = simd.sub_f64s(x, cx);
-                let dy = simd.sub_f64s(y, cy);
-                let dz = simd.sub_f64s(z, cz);
-                let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
-                let (r, _) = root(r2);
-                let s = simd.min_f64s(simd.mul_f64s(r, inv_r), one);
-                *slot = simd.mul_add_f64s(simd.mul_f64s(s, s), simd.mul_add_f64s(two, s, minus_three), one);
+                let d = (simd.sub_f64s(x, cx), simd.sub_f64s(y, cy), simd.sub_f64s(z, cz));
+                *slot = kernel_of_offsets(simd, d, inv_r, &root);
             }
         }
     }
@@ -856,24 +858,22 @@ fn taylor_split_impl<S: Simd, const THIRD: bool>(
     let px = simd.splat_f64s(c[0]);
     let py = simd.splat_f64s(c[1]);
     let pz = simd.splat_f64s(c[2]);
-    let offsets = |(&xc, &yc): (&S::f64s, &S::f64s), zc: &S::f64s| {
-        (simd.sub_f64s(px, xc), simd.sub_f64s(py, yc), simd.sub_f64s(pz, *zc))
-    };
+    let offsets = |xc, yc, zc| (simd.sub_f64s(px, xc), simd.sub_f64s(py, yc), simd.sub_f64s(pz, zc));
     // Three passes over the contacts, so that no loop carries more accumulators than the
     // registers hold and the roots (a square root and a division, the longest latencies)
     // are not on the path of the sums: the roots first, into a buffer in L1; then value,
     // gradient and Hessian; then the third-order terms.
     let mut roots = vec![(zero, zero); cx.len()];
-    for (((&xc, &yc), zc), slot) in cx.iter().zip(cy).zip(cz).zip(roots.iter_mut()) {
-        let (dx, dy, dz) = offsets((&xc, &yc), zc);
+    for (((&xc, &yc), &zc), slot) in cx.iter().zip(cy).zip(cz).zip(roots.iter_mut()) {
+        let (dx, dy, dz) = offsets(xc, yc, zc);
         let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
         *slot = root(r2);
     }
     let mut val = zero;
     let (mut gx, mut gy, mut gz) = (zero, zero, zero);
     let (mut hxx, mut hxy, mut hxz, mut hyy, mut hyz, mut hzz) = (zero, zero, zero, zero, zero, zero);
-    for ((((&xc, &yc), zc), &ci), &(r, inv)) in cx.iter().zip(cy).zip(cz).zip(cu).zip(&roots) {
-        let (dx, dy, dz) = offsets((&xc, &yc), zc);
+    for ((((&xc, &yc), &zc), &ci), &(r, inv)) in cx.iter().zip(cy).zip(cz).zip(cu).zip(&roots) {
+        let (dx, dy, dz) = offsets(xc, yc, zc);
         let r2 = simd.mul_add_f64s(dx, dx, simd.mul_add_f64s(dy, dy, simd.mul_f64s(dz, dz)));
         val = simd.mul_add_f64s(ci, simd.mul_f64s(r2, r), val);
         let c3 = simd.mul_f64s(three, ci);
@@ -896,8 +896,8 @@ fn taylor_split_impl<S: Simd, const THIRD: bool>(
     if THIRD {
         let near_r = simd.splat_f64s(NEAR_FACTOR * h);
         let hv = simd.splat_f64s(h);
-        for ((((&xc, &yc), zc), &ci), &(r, inv)) in cx.iter().zip(cy).zip(cz).zip(cu).zip(&roots) {
-            let (dx, dy, dz) = offsets((&xc, &yc), zc);
+        for ((((&xc, &yc), &zc), &ci), &(r, inv)) in cx.iter().zip(cy).zip(cz).zip(cu).zip(&roots) {
+            let (dx, dy, dz) = offsets(xc, yc, zc);
             let is_near = simd.less_than_f64s(r, near_r);
             let ab = simd.abs_f64s(ci);
             near_abs = simd.add_f64s(near_abs, simd.select_f64s(is_near, ab, zero));
