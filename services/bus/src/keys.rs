@@ -147,6 +147,19 @@ pub fn presence_key(site: Site, service: &str) -> String {
     format!("{ROOT}/{}/{service}", site.as_str())
 }
 
+/// The verbatim chunk of the recording taps ([`crate::tap`]): `@` makes wildcards skip it,
+/// so `teleop/**` (a raw recorder, a debugging tool, an ACL rule) never matches a tap.
+pub const TAP_CHUNK: &str = "@tap";
+
+/// The tap of one bus session: `teleop/<site>/@tap/<session id>`.
+#[must_use]
+pub fn tap_key(site: Site, session_id: &str) -> String {
+    format!("{ROOT}/{}/{TAP_CHUNK}/{session_id}", site.as_str())
+}
+
+/// Every tap of every site: what a recorder subscribes to.
+pub const TAP_ALL: &str = "teleop/*/@tap/*";
+
 /// Liveliness tokens of every service of every site.
 pub const PRESENCE_ALL: &str = "teleop/*/*";
 
@@ -281,6 +294,7 @@ mod tests {
         assert_eq!(site_of("leader/operator"), Some(Site::Leader));
         assert_eq!(site_of("teleop/mars/arm/state"), None);
         assert!("nowhere".parse::<Site>().is_err());
+        assert_eq!(site_of(&tap_key(Site::Leader, "0a1b")), Some(Site::Leader));
         assert_eq!(Site::Leader.peer(), Site::Follower);
     }
 }

@@ -4,7 +4,9 @@
 //! every key expression ([`keys`]), the three QoS profiles ([`Qos`]), typed publishers that
 //! stamp the common header and typed subscribers that check it ([`Publisher`],
 //! [`Subscriber`]), per-stream statistics ([`stats`]), liveliness tokens for service
-//! presence, service health, and the latency monitor that every site runs ([`monitor`]).
+//! presence, service health, the latency monitor that every site runs ([`monitor`]), and
+//! each session's recording tap ([`tap`]: its own publications in one batch every 20 ms for
+//! recorders, instead of a second send of every message).
 //!
 //! It must never know what a message *means*: no robot, device or trial logic here. And its
 //! receive path must never panic on what arrives from the network.
@@ -35,6 +37,7 @@ pub mod ratelimit;
 pub mod service;
 pub mod stats;
 pub mod subscriber;
+pub mod tap;
 
 use std::{sync::Arc, time::Duration};
 
@@ -45,11 +48,12 @@ pub use clock::{ClockOffsets, now_ns};
 pub use config::{BusConfig, free_loopback_port};
 pub use error::BusError;
 pub use keys::{Site, StreamSpec};
-pub use publisher::Publisher;
+pub use publisher::{Publisher, RawPublisher};
 pub use qos::Qos;
 pub use service::{Service, Shutdown};
 pub use stats::StatsRegistry;
 pub use subscriber::{CallbackSubscriber, SubscribeOptions, Subscriber};
+pub use tap::TapStats;
 
 use crate::{ratelimit::RateLimiter, stats::StreamStats, subscriber::Receiver};
 
@@ -61,6 +65,8 @@ pub struct Bus {
 }
 
 struct BusInner {
+    // First, so that it drops (sending its last batch) before the session closes.
+    tap: tap::Tap,
     session: zenoh::Session,
     site: Site,
     clock: ClockOffsets,
@@ -78,20 +84,21 @@ impl Bus {
     pub async fn open(site: Site, config: &BusConfig) -> Result<Self, BusError> {
         let zenoh_config = config.to_zenoh()?;
         let session = zenoh::open(zenoh_config).await.map_err(|e| BusError::zenoh("open", e))?;
-        Ok(Self::from_session(site, session))
+        Self::from_session(site, session).await
     }
 
-    /// Wraps an existing zenoh session.
-    #[must_use]
-    pub fn from_session(site: Site, session: zenoh::Session) -> Self {
-        Self {
+    /// Wraps an existing zenoh session (and starts its recording tap).
+    pub async fn from_session(site: Site, session: zenoh::Session) -> Result<Self, BusError> {
+        let tap = tap::Tap::start(&session, site).await?;
+        Ok(Self {
             inner: Arc::new(BusInner {
                 session,
                 site,
                 clock: ClockOffsets::default(),
                 registry: StatsRegistry::default(),
+                tap,
             }),
-        }
+        })
     }
 
     #[must_use]
@@ -114,6 +121,12 @@ impl Bus {
         &self.inner.registry
     }
 
+    /// The counters of this session's recording tap ([`tap`]).
+    #[must_use]
+    pub fn tap_stats(&self) -> TapStats {
+        self.inner.tap.stats()
+    }
+
     /// Declares a typed publisher on `spec`, stamping `<site>/<service>` as the source. The
     /// site of the source is this bus's site, whatever site the key names (a stream is
     /// normally published from the site its key names; tools such as replay may differ).
@@ -128,7 +141,29 @@ impl Bus {
             .express(spec.qos.express())
             .await
             .map_err(|e| BusError::zenoh("declare publisher", e))?;
-        Ok(Publisher::new(inner, key, keys::source_id(self.inner.site, service), spec.max_payload_bytes))
+        Ok(Publisher::new(
+            inner,
+            key,
+            keys::source_id(self.inner.site, service),
+            spec.max_payload_bytes,
+            self.inner.tap.shared(),
+        ))
+    }
+
+    /// Declares a publisher of payloads that are already encoded (a recording's, forwarded
+    /// verbatim), on any key, with `qos`. Like every publisher of the bus it feeds the tap.
+    /// Blocking: for tools' own threads, not a runtime's.
+    pub fn raw_publisher_blocking(&self, key: &str, qos: Qos) -> Result<RawPublisher, BusError> {
+        let inner = self
+            .inner
+            .session
+            .declare_publisher(key.to_owned())
+            .congestion_control(qos.congestion_control())
+            .priority(qos.priority())
+            .express(qos.express())
+            .wait()
+            .map_err(|e| BusError::zenoh("declare publisher", e))?;
+        Ok(RawPublisher::new(inner, key, self.inner.tap.shared()))
     }
 
     fn receiver<M: Stamped>(
@@ -252,11 +287,13 @@ impl Bus {
 
     /// Closes the session (undeclaring everything). Other clones become unusable.
     pub async fn close(&self) -> Result<(), BusError> {
+        self.inner.tap.close();
         self.inner.session.close().await.map_err(|e| BusError::zenoh("close", e))
     }
 
     /// Blocking close for drop paths outside a runtime.
     pub fn close_blocking(&self) -> Result<(), BusError> {
+        self.inner.tap.close();
         self.inner.session.close().wait().map_err(|e| BusError::zenoh("close", e))
     }
 }

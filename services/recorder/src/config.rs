@@ -16,12 +16,38 @@ pub enum Compression {
     None,
 }
 
+/// Where the recorder takes the messages from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Source {
+    /// The recording taps of the bus sessions (`teleop/*/@tap/*`, see `teleop_bus::tap`):
+    /// every session of the system sends its own publications in one batch every 20 ms, so
+    /// recording costs the control services one message per batch instead of a second copy
+    /// of every message. Publications from outside the system's bus (another zenoh
+    /// application) are not in the taps and are not recorded.
+    Tap,
+    /// A plain subscription to `key_expr`: records any publisher on those keys, including
+    /// ones outside the system's bus, and costs every publisher one more send per message.
+    Subscription,
+}
+
+/// How long the writer holds a tapped message before writing it, so that the messages of
+/// several sessions' batches go into the file in log-time order (a batch leaves every 20 ms;
+/// a message older than this on arrival is written at once, out of order, never dropped).
+pub const TAP_REORDER_WINDOW: Duration = Duration::from_millis(80);
+
+/// What the taps add to the time a message waits before it is written: one batch interval
+/// and the reorder window. A crash loses at most this plus `flush_interval_ms`.
+pub const TAP_DELAY_MS: u64 = 100;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RecorderConfig {
     /// Directory the MCAP files go to (created if missing).
     pub out_dir: PathBuf,
-    /// Key expression to record.
+    /// Where the messages come from (default: the taps).
+    pub source: Source,
+    /// Key expression to record (with `source = "tap"`, a filter on the tapped keys).
     pub key_expr: String,
     /// One file per trial (a new file whenever the trial id of the trial state changes).
     pub split_by_trial: bool,
@@ -45,6 +71,7 @@ impl Default for RecorderConfig {
     fn default() -> Self {
         Self {
             out_dir: PathBuf::from("recordings"),
+            source: Source::Tap,
             key_expr: "teleop/**".into(),
             split_by_trial: true,
             flush_interval_ms: 500,
@@ -67,6 +94,14 @@ impl RecorderConfig {
                 self.flush_interval_ms
             )));
         }
+        if self.source == Source::Tap && self.flush_interval_ms + TAP_DELAY_MS > 1000 {
+            return Err(RecorderError::Config(format!(
+                "flush_interval_ms = {} with source = \"tap\" (at most {}: the taps' batching and reordering add \
+                 {TAP_DELAY_MS} ms, and a crash must lose at most one second)",
+                self.flush_interval_ms,
+                1000 - TAP_DELAY_MS
+            )));
+        }
         if self.chunk_size_bytes < 1024 {
             return Err(RecorderError::Config(format!("chunk_size_bytes = {} (at least 1024)", self.chunk_size_bytes)));
         }
@@ -77,6 +112,16 @@ impl RecorderConfig {
             return Err(RecorderError::Config("key_expr is empty".into()));
         }
         Ok(())
+    }
+
+    /// How long the writer holds a message for ordering (zero for a subscription: messages
+    /// arrive in order of arrival, which is their log time).
+    #[must_use]
+    pub fn reorder_window(&self) -> Duration {
+        match self.source {
+            Source::Tap => TAP_REORDER_WINDOW,
+            Source::Subscription => Duration::ZERO,
+        }
     }
 
     #[must_use]
@@ -118,5 +163,12 @@ mod tests {
         assert_eq!(cfg.compression, Compression::Lz4);
         assert_eq!(cfg.flush_interval_ms, 500);
         assert!(toml::from_str::<RecorderConfig>("flush_every = 3\n").is_err(), "unknown keys are errors");
+        assert_eq!(cfg.source, Source::Tap);
+        let tapped = RecorderConfig { flush_interval_ms: 950, ..RecorderConfig::default() };
+        assert!(tapped.validate().expect_err("too slow with the taps' delay").to_string().contains("at most 900"));
+        let subscribed = RecorderConfig { source: Source::Subscription, ..tapped };
+        subscribed.validate().expect("a subscription adds no delay");
+        let cfg: RecorderConfig = toml::from_str("source = 'subscription'\n").expect("parses");
+        assert_eq!(cfg.reorder_window(), Duration::ZERO);
     }
 }

@@ -64,7 +64,11 @@ impl Intake {
 
     /// Called on zenoh's receive path. Never blocks.
     pub fn offer(&self, key: &KeyExpr<'_>, payload: &ZBytes) {
-        let log_time_ns = now_ns();
+        self.offer_at(key, payload, now_ns());
+    }
+
+    /// The same, with the log time given (a tapped message's, see `teleop_bus::tap`).
+    pub fn offer_at(&self, key: &KeyExpr<'_>, payload: &ZBytes, log_time_ns: i64) {
         let len = payload.len() as u64;
         let before = self.queued_bytes.fetch_add(len, Ordering::AcqRel);
         if before + len > self.max_queue_bytes {
@@ -81,9 +85,14 @@ impl Intake {
     }
 
     fn count_drop(&self, key: &str) {
-        self.dropped_total.fetch_add(1, Ordering::Relaxed);
+        self.count_drops(key, 1);
+    }
+
+    /// Counts `n` messages of `key` lost before they reached the recorder (a tap's report).
+    pub fn count_drops(&self, key: &str, n: u64) {
+        self.dropped_total.fetch_add(n, Ordering::Relaxed);
         let mut dropped = self.dropped.lock().unwrap_or_else(|p| p.into_inner());
-        *dropped.entry(key.to_owned()).or_insert(0) += 1;
+        *dropped.entry(key.to_owned()).or_insert(0) += n;
     }
 
     /// The writer calls this once a sample is written (or rejected).

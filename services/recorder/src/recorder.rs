@@ -2,6 +2,8 @@
 //! writer thread that turns samples into MCAP files.
 
 use std::{
+    cmp::Reverse,
+    collections::{BinaryHeap, HashMap},
     path::Path,
     sync::{Arc, Mutex, mpsc},
     thread::JoinHandle,
@@ -9,13 +11,14 @@ use std::{
 };
 
 use prost::Message as _;
-use teleop_bus::{Bus, Site, keys};
+use teleop_bus::{Bus, Site, keys, now_ns, ratelimit::RateLimiter, tap};
 use teleop_msgs::v1;
 use tracing::{info, warn};
+use zenoh::{bytes::ZBytes, key_expr::KeyExpr};
 
 use crate::{
     channels::ChannelTable,
-    config::RecorderConfig,
+    config::{RecorderConfig, Source},
     error::RecorderError,
     intake::{Intake, Item, Sample},
     naming,
@@ -101,18 +104,43 @@ impl Recorder {
         let (intake, rx) = Intake::new(config.max_queue_bytes);
         let report = Arc::new(Mutex::new(RecorderReport::default()));
         let key_expr = config.key_expr.clone();
+        let source = config.source;
         let writer = WriterLoop::new(config, context, Arc::clone(&intake), Arc::clone(&report));
         let thread = std::thread::Builder::new()
             .name("recorder-writer".into())
             .spawn(move || writer.run(&rx))
             .map_err(|e| RecorderError::WriterThread(format!("could not start: {e}")))?;
         let offer = Arc::clone(&intake);
-        let subscriber = bus
-            .session()
-            .declare_subscriber(key_expr)
-            .callback(move |sample| offer.offer(sample.key_expr(), sample.payload()))
-            .await
-            .map_err(|e| RecorderError::zenoh("declare subscriber", e))?;
+        let subscriber = match source {
+            Source::Subscription => {
+                bus.session()
+                    .declare_subscriber(key_expr)
+                    .callback(move |sample| offer.offer(sample.key_expr(), sample.payload()))
+                    .await
+            }
+            Source::Tap => {
+                let filter = KeyExpr::try_from(key_expr.clone())
+                    .map_err(|e| RecorderError::Config(format!("key_expr = {key_expr:?}: {e}")))?;
+                let last_log_times = Mutex::new(HashMap::new());
+                bus.session()
+                    .declare_subscriber(keys::TAP_ALL)
+                    .callback(move |sample| offer_batch(&offer, &filter, &last_log_times, &sample))
+                    .await
+            }
+        }
+        .map_err(|e| RecorderError::zenoh("declare subscriber", e))?;
+        if source == Source::Tap {
+            // zenoh tells the taps that a recorder listens in the background, even the tap of
+            // this very session. Waiting for that one gives the guarantee a subscription gives:
+            // from the return on, everything this session publishes is recorded.
+            let deadline = Instant::now() + Duration::from_secs(2);
+            while !bus.tap_stats().listening && Instant::now() < deadline {
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+            if !bus.tap_stats().listening {
+                warn!("this session's tap did not see the recorder within 2 s; recording what arrives");
+            }
+        }
         Ok(Self { intake, report, thread: Some(thread), subscriber: Some(subscriber) })
     }
 
@@ -160,6 +188,48 @@ impl Recorder {
     }
 }
 
+/// Unpacks one tap batch onto the intake (on zenoh's receive thread: decoding only). An
+/// undecodable batch is counted as one drop on the tap's key: its messages are lost, and
+/// the gap shows in their sequence numbers.
+///
+/// Log times never go back within one session's tap (`last_log_times`, per tap key): a
+/// batch that took longer on its way than the next one would otherwise put its messages
+/// after that one's, and a stream's messages out of their order.
+fn offer_batch(
+    intake: &Intake,
+    filter: &KeyExpr<'_>,
+    last_log_times: &Mutex<HashMap<String, i64>>,
+    sample: &zenoh::sample::Sample,
+) {
+    let arrival_ns = now_ns();
+    let Ok(batch) = v1::TapBatch::decode(sample.payload().to_bytes().as_ref()) else {
+        warn_undecodable(sample.key_expr().as_str());
+        intake.count_drops(sample.key_expr().as_str(), 1);
+        return;
+    };
+    let mut last_log_times = last_log_times.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let last = last_log_times.entry(sample.key_expr().as_str().to_owned()).or_insert(i64::MIN);
+    for entry in batch.entries {
+        let log_time_ns = tap::log_time(batch.sent_ns, entry.put_ns, arrival_ns).max(*last);
+        *last = log_time_ns;
+        match KeyExpr::try_from(entry.key) {
+            Ok(key) if filter.includes(&key) => intake.offer_at(&key, &ZBytes::from(entry.payload), log_time_ns),
+            Ok(_) => {}
+            Err(_) => intake.count_drops(sample.key_expr().as_str(), 1),
+        }
+    }
+    for dropped in batch.dropped {
+        intake.count_drops(&dropped.key, dropped.count);
+    }
+}
+
+fn warn_undecodable(tap_key: &str) {
+    static LIMIT: std::sync::OnceLock<RateLimiter> = std::sync::OnceLock::new();
+    if let Some(suppressed) = LIMIT.get_or_init(|| RateLimiter::new(Duration::from_secs(1))).allow() {
+        warn!(tap_key, suppressed, "a tap batch that does not decode: its messages are lost");
+    }
+}
+
 impl Drop for Recorder {
     fn drop(&mut self) {
         // Without `stop` the last file is still finished, by the writer thread on its own.
@@ -201,27 +271,23 @@ impl WriterLoop {
 
     fn run(mut self, rx: &mpsc::Receiver<Item>) -> Result<RecorderReport, RecorderError> {
         let interval = self.config.flush_interval();
+        let mut pending = Reorder::new(self.config.reorder_window());
         let mut next_flush = Instant::now() + interval;
         let result = loop {
-            let wait = next_flush.saturating_duration_since(Instant::now());
+            let wait = next_flush.saturating_duration_since(Instant::now()).min(pending.next_due());
             match rx.recv_timeout(wait) {
-                Ok(Item::Sample(sample)) => {
-                    if let Err(e) = self.handle(&sample) {
-                        break Err(e);
-                    }
-                }
+                Ok(Item::Sample(sample)) => pending.push(sample),
                 Ok(Item::Stop) | Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    // What was queued before the stop is still recorded.
-                    let mut drained = Ok(());
+                    // What was queued before the stop is still recorded, in order.
                     while let Ok(Item::Sample(sample)) = rx.try_recv() {
-                        if let Err(e) = self.handle(&sample) {
-                            drained = Err(e);
-                            break;
-                        }
+                        pending.push(sample);
                     }
-                    break drained;
+                    break pending.drain_all().try_for_each(|sample| self.handle(&sample));
                 }
                 Err(mpsc::RecvTimeoutError::Timeout) => {}
+            }
+            if let Err(e) = pending.drain_due().try_for_each(|sample| self.handle(&sample)) {
+                break Err(e);
             }
             if Instant::now() >= next_flush {
                 if let Err(e) = self.flush() {
@@ -356,6 +422,71 @@ impl WriterLoop {
     }
 }
 
+/// Samples held for the reorder window, released in log-time order (ties: arrival order).
+struct Reorder {
+    window_ns: i64,
+    heap: BinaryHeap<Reverse<Pending>>,
+    arrivals: u64,
+}
+
+struct Pending {
+    log_time_ns: i64,
+    arrival: u64,
+    sample: Sample,
+}
+
+impl PartialEq for Pending {
+    fn eq(&self, other: &Self) -> bool {
+        (self.log_time_ns, self.arrival) == (other.log_time_ns, other.arrival)
+    }
+}
+impl Eq for Pending {}
+impl PartialOrd for Pending {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Pending {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        (self.log_time_ns, self.arrival).cmp(&(other.log_time_ns, other.arrival))
+    }
+}
+
+impl Reorder {
+    fn new(window: Duration) -> Self {
+        Self { window_ns: i64::try_from(window.as_nanos()).unwrap_or(i64::MAX), heap: BinaryHeap::new(), arrivals: 0 }
+    }
+
+    fn push(&mut self, sample: Sample) {
+        self.arrivals += 1;
+        self.heap.push(Reverse(Pending { log_time_ns: sample.log_time_ns, arrival: self.arrivals, sample }));
+    }
+
+    /// How long until the oldest held sample is due (an hour when none is held).
+    fn next_due(&self) -> Duration {
+        self.heap.peek().map_or(Duration::from_secs(3600), |Reverse(p)| {
+            let due = p.log_time_ns.saturating_add(self.window_ns);
+            Duration::from_nanos(u64::try_from(due.saturating_sub(now_ns())).unwrap_or(0))
+        })
+    }
+
+    /// The samples whose window has passed, oldest first.
+    fn drain_due(&mut self) -> impl Iterator<Item = Sample> + '_ {
+        let now = now_ns();
+        std::iter::from_fn(move || {
+            let Reverse(top) = self.heap.peek()?;
+            if top.log_time_ns.saturating_add(self.window_ns) > now {
+                return None;
+            }
+            self.heap.pop().map(|Reverse(p)| p.sample)
+        })
+    }
+
+    fn drain_all(&mut self) -> impl Iterator<Item = Sample> + '_ {
+        std::iter::from_fn(move || self.heap.pop().map(|Reverse(p)| p.sample))
+    }
+}
+
 /// Waits until `recorder` has written `n` messages in total, up to `timeout`.
 pub async fn wait_written(recorder: &Recorder, n: u64, timeout: Duration) -> bool {
     let deadline = Instant::now() + timeout;
@@ -366,4 +497,44 @@ pub async fn wait_written(recorder: &Recorder, n: u64, timeout: Duration) -> boo
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(log_time_ns: i64, tag: u8) -> Sample {
+        Sample {
+            key: KeyExpr::new("teleop/follower/arm/state").expect("key"),
+            payload: ZBytes::from(vec![tag]),
+            log_time_ns,
+        }
+    }
+
+    fn tags(samples: impl Iterator<Item = Sample>) -> Vec<u8> {
+        samples.map(|s| s.payload.to_bytes()[0]).collect()
+    }
+
+    #[test]
+    fn held_samples_leave_in_log_time_order_once_their_window_passed() {
+        let now = now_ns();
+        let mut reorder = Reorder::new(Duration::from_secs(10));
+        reorder.push(sample(now - 20_000_000_000, 2));
+        reorder.push(sample(now - 30_000_000_000, 1));
+        reorder.push(sample(now - 20_000_000_000, 3)); // a tie: arrival order
+        reorder.push(sample(now, 4)); // not due for 10 s
+        assert!(reorder.next_due() == Duration::ZERO);
+        assert_eq!(tags(reorder.drain_due()), vec![1, 2, 3]);
+        assert!(reorder.next_due() > Duration::from_secs(5));
+        assert!(tags(reorder.drain_due()).is_empty());
+        assert_eq!(tags(reorder.drain_all()), vec![4]);
+        assert_eq!(reorder.next_due(), Duration::from_secs(3600), "nothing held");
+    }
+
+    #[test]
+    fn without_a_window_every_sample_is_due_at_once() {
+        let mut reorder = Reorder::new(Duration::ZERO);
+        reorder.push(sample(now_ns(), 1));
+        assert_eq!(tags(reorder.drain_due()), vec![1]);
+    }
 }

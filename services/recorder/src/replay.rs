@@ -15,7 +15,6 @@ use std::{
 
 use serde::Serialize;
 use teleop_bus::{Bus, Qos, Shutdown};
-use zenoh::Wait as _;
 
 use crate::{
     channels::ChannelTable,
@@ -91,16 +90,16 @@ pub async fn replay(
     options: ReplayOptions,
     shutdown: Shutdown,
 ) -> Result<ReplayReport, RecorderError> {
-    let session = bus.session().clone();
+    let bus = bus.clone();
     let path = path.to_owned();
-    tokio::task::spawn_blocking(move || replay_blocking(&session, &path, &options, &|| shutdown.is_triggered()))
+    tokio::task::spawn_blocking(move || replay_blocking(&bus, &path, &options, &|| shutdown.is_triggered()))
         .await
         .map_err(|e| RecorderError::WriterThread(format!("replay task failed: {e}")))?
 }
 
 /// The same, on the calling thread (which it blocks for the length of the recording).
 pub fn replay_blocking(
-    session: &zenoh::Session,
+    bus: &Bus,
     path: &Path,
     options: &ReplayOptions,
     stop: &dyn Fn() -> bool,
@@ -125,13 +124,7 @@ pub fn replay_blocking(
     }
     let mut publishers = HashMap::new();
     for (topic, qos) in &channels {
-        let publisher = session
-            .declare_publisher(topic.clone())
-            .congestion_control(qos.congestion_control())
-            .priority(qos.priority())
-            .express(qos.express())
-            .wait()
-            .map_err(|e| RecorderError::zenoh("declare publisher", e))?;
+        let publisher = bus.raw_publisher_blocking(topic, *qos).map_err(RecorderError::Bus)?;
         publishers.insert(topic.clone(), publisher);
     }
     sleep_interruptible(options.lead_in, stop);
@@ -176,8 +169,8 @@ pub fn replay_blocking(
             break;
         }
         let late = Instant::now().saturating_duration_since(deadline);
-        if let Err(e) = publisher.put(data).wait() {
-            publish_error = Some(RecorderError::zenoh("put", e));
+        if let Err(e) = publisher.put_blocking(data) {
+            publish_error = Some(RecorderError::Bus(e));
             break;
         }
         lateness_ns.push(i64::try_from(late.as_nanos()).unwrap_or(i64::MAX));

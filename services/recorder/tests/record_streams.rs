@@ -2,8 +2,10 @@
 //! without a gap: per stream, the recorded header sequence numbers run without a hole up to
 //! the publisher's last one (what was published = what was recorded), payloads are the bytes
 //! that were sent, `publish_time` is the header stamp, schemas are the contract's
-//! descriptor set; keys outside the catalogue are counted and left out. The Python `mcap`
-//! reader validates the file when it is installed.
+//! descriptor set; keys outside the catalogue are counted and left out. Both sources: the
+//! sessions' taps (where a publisher outside the bus is not seen at all) and a plain
+//! subscription (where it is, and is counted). The Python `mcap` reader validates the file
+//! when it is installed.
 
 mod common;
 
@@ -11,17 +13,26 @@ use std::{collections::BTreeMap, time::Duration};
 
 use common::*;
 use prost::Message as _;
-use teleop_bus::{Site, keys};
+use teleop_bus::{Qos, Site, keys};
 use teleop_msgs::v1;
-use teleop_recorder::read;
+use teleop_recorder::{Source, read};
 
 const ROUNDS: usize = 300;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
+async fn every_stream_of_both_sites_is_recorded_without_a_gap_from_the_taps() {
+    every_stream_of_both_sites_is_recorded_without_a_gap(Source::Tap).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_stream_of_both_sites_is_recorded_without_a_gap_by_subscription() {
+    every_stream_of_both_sites_is_recorded_without_a_gap(Source::Subscription).await;
+}
+
+async fn every_stream_of_both_sites_is_recorded_without_a_gap(source: Source) {
     let dir = tempfile::tempdir().expect("tempdir");
     let (leader, follower) = two_sites().await;
-    let rec = recorder(&follower, dir.path()).await;
+    let rec = recorder_from(&follower, dir.path(), source).await;
 
     let arm_cmd = leader.publisher(&keys::ARM_COMMAND, "operator").await.expect("pub");
     let hand_cmd = leader.publisher(&keys::HAND_COMMAND, "operator").await.expect("pub");
@@ -37,7 +48,9 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
     let truth = follower.publisher(&keys::GROUND_TRUTH, "twin").await.expect("pub");
     let ping = follower.publisher(&keys::monitor_ping(Site::Follower), "monitor").await.expect("pub");
     // Not in the catalogue: must be counted, not recorded.
-    let stray = leader.session().declare_publisher("teleop/leader/nobody/stray").await.expect("raw pub");
+    let stray = leader.raw_publisher_blocking("teleop/leader/nobody/stray", Qos::Bulk).expect("raw pub");
+    // Outside the bus (another zenoh application): only a subscription sees it at all.
+    let foreign = leader.session().declare_publisher("teleop/leader/nobody/foreign").await.expect("zenoh pub");
 
     let big_mesh = || v1::ShapeMesh { vertices_m: vec![0.25; 25_000], revision: 1, ..Default::default() };
     warm_up(&arm_cmd, &rec, v1::ArmCommand::default).await;
@@ -73,7 +86,8 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
             truth.put(&mut v1::GroundTruth::default()).await.expect("put");
             trial_cmd.put(&mut v1::TrialCommand::default()).await.expect("put");
             leader_health.put(&mut v1::ServiceHealth::default()).await.expect("put");
-            stray.put(v1::ArmCommand::default().encode_to_vec()).await.expect("put");
+            stray.put_blocking(v1::ArmCommand::default().encode_to_vec()).expect("put");
+            foreign.put(v1::ArmCommand::default().encode_to_vec()).await.expect("put");
         }
         tokio::time::sleep(Duration::from_millis(1)).await;
     }
@@ -122,11 +136,22 @@ async fn every_stream_of_both_sites_is_recorded_without_a_gap() {
         assert_eq!(seqs, &want, "{key}: recorded sequence numbers must run from {first} to {last} without a gap");
         assert_eq!(report.streams[key].written, seqs.len() as u64);
     }
-    assert!(!by_topic.contains_key("teleop/leader/nobody/stray"));
-    assert_eq!(
-        report.streams["teleop/leader/nobody/stray"].rejected,
-        report.streams["teleop/leader/nobody/stray"].received
-    );
+    for stray in ["teleop/leader/nobody/stray", "teleop/leader/nobody/foreign"] {
+        assert!(!by_topic.contains_key(stray));
+        if source == Source::Tap && stray.ends_with("foreign") {
+            assert!(!report.streams.contains_key(stray), "{stray} is not in any tap: {report:?}");
+            continue;
+        }
+        assert!(report.streams[stray].received > 0, "{stray}");
+        assert_eq!(report.streams[stray].rejected, report.streams[stray].received, "{stray}");
+    }
+    if source == Source::Tap {
+        let tapped = leader.tap_stats();
+        assert!(tapped.batches > 0 && tapped.entries > tapped.batches, "the leader's tap batched: {tapped:?}");
+        assert_eq!(tapped.dropped, 0);
+    } else {
+        assert!(!follower.tap_stats().listening, "no recorder on the taps");
+    }
     for s in &seen {
         assert_eq!(s.publish_time, s.stamp_ns as u64, "{}: publish_time is the header stamp", s.topic);
         // One host, one clock: a message arrives after it was stamped.

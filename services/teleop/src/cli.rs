@@ -510,6 +510,12 @@ pub struct RecordArgs {
     /// The robot model to attach (default: urdf/ur5_allegro.urdf if it exists).
     #[arg(long)]
     pub urdf: Option<PathBuf>,
+    /// Where the messages come from (default: the config's, else `tap`): `tap`, the bus
+    /// sessions' batches of their own publications (cheap for the control services), or
+    /// `subscription`, every key under `teleop/**` as published (records publishers outside
+    /// the system's bus too, at one more send per message).
+    #[arg(long, value_enum)]
+    pub source: Option<RecordSource>,
     /// Stop after this many seconds.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -574,6 +580,25 @@ pub struct BenchRecorderArgs {
     /// apart from the digital twin's and the operator's; peer topology only).
     #[arg(long, value_enum, default_value = "synthetic")]
     pub load: BenchLoad,
+    /// Where the recorder takes the messages from (`teleop record --source`).
+    #[arg(long, value_enum, default_value = "tap")]
+    pub source: RecordSource,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RecordSource {
+    Tap,
+    Subscription,
+}
+
+impl RecordSource {
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            RecordSource::Tap => "tap",
+            RecordSource::Subscription => "subscription",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

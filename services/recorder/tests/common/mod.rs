@@ -11,7 +11,7 @@ use std::{
 use prost::Message as _;
 use teleop_bus::{Bus, BusConfig, Publisher, Site, free_loopback_port};
 use teleop_msgs::{Stamped, v1};
-use teleop_recorder::{Recorder, RecorderConfig, RecordingContext, read};
+use teleop_recorder::{Recorder, RecorderConfig, RecordingContext, Source, read};
 
 pub const WAIT: Duration = Duration::from_secs(60);
 
@@ -28,9 +28,13 @@ pub fn config(dir: &Path) -> RecorderConfig {
 }
 
 pub async fn recorder(bus: &Bus, dir: &Path) -> Recorder {
+    recorder_from(bus, dir, Source::Tap).await
+}
+
+pub async fn recorder_from(bus: &Bus, dir: &Path, source: Source) -> Recorder {
     let context =
         RecordingContext::new(bus.site()).with_config("teleop.toml", "[follower]\nservices = [\"recorder\"]\n");
-    Recorder::start(bus, config(dir), context).await.expect("recorder starts")
+    Recorder::start(bus, RecorderConfig { source, ..config(dir) }, context).await.expect("recorder starts")
 }
 
 /// Polls `done` every 20 ms until it holds, or panics after [`WAIT`].

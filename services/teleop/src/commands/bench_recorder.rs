@@ -42,7 +42,7 @@ use teleop_bus::{Bus, BusConfig, Publisher, Site, SubscribeOptions, Subscriber, 
 use teleop_msgs::{Stamped, v1};
 
 use crate::{
-    cli::{BenchLoad, BenchRecorderArgs, BenchTopology},
+    cli::{BenchLoad, BenchRecorderArgs, BenchTopology, RecordSource},
     commands::record::cpu_s_of,
     runtime,
 };
@@ -294,13 +294,15 @@ pub(super) fn recorder_dropped(stats: &Path) -> anyhow::Result<Option<u64>> {
 pub(super) fn spawn_recorder(
     port: u16,
     mode: &str,
+    source: RecordSource,
     dir: &Path,
     stats: &Path,
     duration_s: f64,
 ) -> anyhow::Result<Child> {
     let exe = std::env::current_exe().context("locating the teleop binary")?;
     Command::new(exe)
-        .args(["record", "--site", "follower", "--mode", mode, "-e", &format!("tcp/127.0.0.1:{port}"), "--out"])
+        .args(["record", "--site", "follower", "--mode", mode, "-e", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--source", source.as_str(), "--out"])
         .arg(dir)
         .arg("--stats-json")
         .arg(stats)
@@ -439,7 +441,7 @@ pub fn run(args: BenchRecorderArgs) -> anyhow::Result<()> {
             let dir = work.join(format!("block-{k}"));
             let stats = work.join(format!("block-{k}.json"));
             let mut child = if recording {
-                Some(spawn_recorder(recorder_port, recorder_mode, &dir, &stats, args.seconds + 3.0)?)
+                Some(spawn_recorder(recorder_port, recorder_mode, args.source, &dir, &stats, args.seconds + 3.0)?)
             } else {
                 None
             };

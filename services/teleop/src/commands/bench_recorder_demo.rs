@@ -27,7 +27,7 @@ use anyhow::{Context as _, bail};
 
 use super::bench_recorder::{gaps_in, median, recorder_dropped, spawn_recorder};
 use crate::{
-    cli::{BenchRecorderArgs, BenchTopology},
+    cli::{BenchRecorderArgs, BenchTopology, RecordSource},
     commands::record::cpu_s_of,
 };
 
@@ -139,14 +139,15 @@ struct Run {
     recorder_dropped: Option<u64>,
 }
 
-fn measure(k: usize, seconds: f64, work: &Path, keep: bool) -> anyhow::Result<Run> {
+fn measure(k: usize, seconds: f64, source: RecordSource, work: &Path, keep: bool) -> anyhow::Result<Run> {
     let recording = k % 2 == 1;
     let total_s = WARMUP_S + seconds + 3.0;
     let started = Instant::now();
     let (mut demo, port) = start_demo(total_s)?;
     let dir = work.join(format!("run-{k}"));
     let stats = work.join(format!("run-{k}.json"));
-    let mut recorder = if recording { Some(spawn_recorder(port, "peer", &dir, &stats, total_s)?) } else { None };
+    let mut recorder =
+        if recording { Some(spawn_recorder(port, "peer", source, &dir, &stats, total_s)?) } else { None };
     std::thread::sleep(Duration::from_secs_f64(WARMUP_S).saturating_sub(started.elapsed()));
     let (s0, t0) = thread_cpu_s(demo.id())?;
     let r0 = recorder.as_ref().and_then(|r| cpu_s_of(&r.id().to_string()));
@@ -205,13 +206,15 @@ pub fn run(args: &BenchRecorderArgs) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&work).with_context(|| format!("creating {}", work.display()))?;
     println!(
-        "teleop bench recorder: `teleop demo` as the load, {} pairs of runs (alone, then with `teleop record` joined as a peer); each run measured from {WARMUP_S} s for {} s",
-        args.blocks, args.seconds
+        "teleop bench recorder: `teleop demo` as the load, {} pairs of runs (alone, then with `teleop record --source {}` joined as a peer); each run measured from {WARMUP_S} s for {} s",
+        args.blocks,
+        args.source.as_str(),
+        args.seconds
     );
     let mut runs = Vec::new();
     let mut failure = None;
     for k in 0..args.blocks * 2 {
-        match measure(k, args.seconds, &work, args.keep.is_some()) {
+        match measure(k, args.seconds, args.source, &work, args.keep.is_some()) {
             Ok(run) => {
                 println!(
                     "  run {k} {:<13} control services CPU {:5.1} %  twin + operator {:5.1} %  recorder CPU {:>6}{}",

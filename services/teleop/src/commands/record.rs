@@ -6,10 +6,10 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use teleop_bus::{Bus, Site};
-use teleop_recorder::{Recorder, RecordingContext};
+use teleop_recorder::{Recorder, RecordingContext, Source};
 
 use crate::{
-    cli::{RecordArgs, SiteArg},
+    cli::{RecordArgs, RecordSource, SiteArg},
     commands::latency::bus_config,
     config::TeleopConfig,
     runtime,
@@ -58,6 +58,12 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     if let Some(urdf) = &args.urdf {
         recorder_config.urdf = Some(urdf.clone());
     }
+    if let Some(source) = args.source {
+        recorder_config.source = match source {
+            RecordSource::Tap => Source::Tap,
+            RecordSource::Subscription => Source::Subscription,
+        };
+    }
     // Session: the command line's endpoints when given, else the config's site bus.
     let bus_cfg = if args.session.connect.is_empty() && args.session.listen.is_empty() && args.config.is_some() {
         config.site(site).bus.clone()
@@ -70,9 +76,13 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
         let shutdown = runtime::shutdown_on_signal(args.duration);
         let bus = Bus::open(site, &bus_cfg).await.context("opening the bus")?;
         let out_dir: PathBuf = recorder_config.out_dir.clone();
+        let what = match recorder_config.source {
+            Source::Tap => format!("{} from the sessions' taps", recorder_config.key_expr),
+            Source::Subscription => format!("{} by subscription", recorder_config.key_expr),
+        };
         let recorder = Recorder::start(&bus, recorder_config, context).await?;
         let _presence = bus.declare_presence(teleop_recorder::SERVICE).await?;
-        println!("teleop record: recording teleop/** as the {site} site into {}", out_dir.display());
+        println!("teleop record: recording {what} as the {site} site into {}", out_dir.display());
         shutdown.wait().await;
         let report = recorder.stop().await?;
         for f in &report.files {
