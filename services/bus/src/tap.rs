@@ -219,6 +219,8 @@ impl Tap {
         {
             let _ = thread.join();
         }
+        // Its matching listener is gone with the thread: keep nothing from here on.
+        self.shared.set_listening(false);
     }
 }
 

@@ -105,3 +105,37 @@ async fn a_session_batches_its_publications_only_for_tap_subscribers() {
     assert_eq!(leader.tap_stats().entries, before.entries, "nothing batched with nobody listening");
     assert_eq!(leader.tap_stats().dropped, 0);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_clean_close_sends_what_the_tap_holds() {
+    let port = free_loopback_port().expect("port");
+    let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await.expect("follower");
+    let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await.expect("leader");
+    let entries: Arc<Mutex<Vec<v1::TapEntry>>> = Arc::default();
+    let sink = Arc::clone(&entries);
+    let _taps = follower
+        .session()
+        .declare_subscriber(keys::TAP_ALL)
+        .callback(move |s| {
+            let batch = v1::TapBatch::decode(s.payload().to_bytes().as_ref()).expect("a batch decodes");
+            sink.lock().expect("lock").extend(batch.entries);
+        })
+        .await
+        .expect("tap sub");
+    until("the leader's tap sees the subscriber", || leader.tap_stats().listening).await;
+    let state = leader.publisher(&keys::HAPTIC_DEVICE_STATE, "haptics").await.expect("pub");
+    // A burst well inside one batch interval, then the session closes at once.
+    for _ in 0..100 {
+        state.put_blocking(&mut v1::HapticDeviceState::default()).expect("put");
+    }
+    leader.close().await.expect("closes");
+    until("the burst arrives", || entries.lock().expect("lock").len() >= 100).await;
+    let seqs: Vec<u64> = entries
+        .lock()
+        .expect("lock")
+        .iter()
+        .map(|e| v1::HapticDeviceState::decode(e.payload.as_slice()).expect("decodes").header.expect("header").seq)
+        .collect();
+    assert_eq!(seqs, (1..=100).collect::<Vec<u64>>());
+    assert!(!leader.tap_stats().listening, "a closed session's tap keeps nothing");
+}
