@@ -132,15 +132,8 @@ impl Bus {
     /// normally published from the site its key names; tools such as replay may differ).
     pub async fn publisher<M: Stamped>(&self, spec: &StreamSpec<M>, service: &str) -> Result<Publisher<M>, BusError> {
         let key = spec.key();
-        let inner = self
-            .inner
-            .session
-            .declare_publisher(key.clone())
-            .congestion_control(spec.qos.congestion_control())
-            .priority(spec.qos.priority())
-            .express(spec.qos.express())
-            .await
-            .map_err(|e| BusError::zenoh("declare publisher", e))?;
+        let inner =
+            self.publisher_builder(key.clone(), spec.qos).await.map_err(|e| BusError::zenoh("declare publisher", e))?;
         Ok(Publisher::new(
             inner,
             key,
@@ -154,16 +147,19 @@ impl Bus {
     /// verbatim), on any key, with `qos`. Like every publisher of the bus it feeds the tap.
     /// Blocking: for tools' own threads, not a runtime's.
     pub fn raw_publisher_blocking(&self, key: &str, qos: Qos) -> Result<RawPublisher, BusError> {
-        let inner = self
-            .inner
+        let inner =
+            self.publisher_builder(key.to_owned(), qos).wait().map_err(|e| BusError::zenoh("declare publisher", e))?;
+        Ok(RawPublisher::new(inner, key, self.inner.tap.shared()))
+    }
+
+    /// A zenoh publisher on `key` with what `qos` means in zenoh terms: the one place for it.
+    fn publisher_builder(&self, key: String, qos: Qos) -> zenoh::pubsub::PublisherBuilder<'_, 'static> {
+        self.inner
             .session
-            .declare_publisher(key.to_owned())
+            .declare_publisher(key)
             .congestion_control(qos.congestion_control())
             .priority(qos.priority())
             .express(qos.express())
-            .wait()
-            .map_err(|e| BusError::zenoh("declare publisher", e))?;
-        Ok(RawPublisher::new(inner, key, self.inner.tap.shared()))
     }
 
     fn receiver<M: Stamped>(

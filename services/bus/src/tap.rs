@@ -170,15 +170,7 @@ pub(crate) struct Tap {
 impl Tap {
     /// Declares the tap's publisher and matching listener on `session` and starts its thread.
     pub(crate) async fn start(session: &zenoh::Session, site: keys::Site) -> Result<Self, BusError> {
-        Self::start_with_budget(session, site, TAP_BUDGET_BYTES).await
-    }
-
-    pub(crate) async fn start_with_budget(
-        session: &zenoh::Session,
-        site: keys::Site,
-        budget_bytes: usize,
-    ) -> Result<Self, BusError> {
-        let shared = Arc::new(TapShared::new(budget_bytes));
+        let shared = Arc::new(TapShared::new(TAP_BUDGET_BYTES));
         let key = keys::tap_key(site, &session.zid().to_string());
         let publisher = session
             .declare_publisher(key)

@@ -37,8 +37,8 @@ pub enum Source {
 pub const TAP_REORDER_WINDOW: Duration = Duration::from_millis(80);
 
 /// What the taps add to the time a message waits before it is written: one batch interval
-/// and the reorder window. A crash loses at most this plus `flush_interval_ms`.
-pub const TAP_DELAY_MS: u64 = 100;
+/// and the reorder window (100 ms). A crash loses at most this plus `flush_interval_ms`.
+pub const TAP_DELAY_MS: u64 = (teleop_bus::tap::TAP_INTERVAL.as_millis() + TAP_REORDER_WINDOW.as_millis()) as u64;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
