@@ -11,6 +11,8 @@
 //! while a mesh is being built is folded into the next one: under a fast contact stream every
 //! mesh includes every contact received before it started, and the rate stays bounded. Bad
 //! contacts (missing or non-finite positions) are counted and dropped; they never reach the GP.
+//! An empty message is counted and changes nothing; contacts merged into kept ones are
+//! counted, and a batch that only merged publishes no new mesh.
 
 use std::{
     sync::{
@@ -111,6 +113,8 @@ impl GpEstimatorConfig {
 #[derive(Debug, Default)]
 pub struct GpCounters {
     pub messages: AtomicU64,
+    /// Contacts messages without a single point: nothing to do, counted.
+    pub messages_empty: AtomicU64,
     pub contacts_received: AtomicU64,
     /// Missing or non-finite positions: dropped before the GP.
     pub contacts_bad: AtomicU64,
@@ -128,6 +132,7 @@ impl GpCounters {
     fn snapshot(&self) -> Vec<(&'static str, u64)> {
         vec![
             ("messages", self.messages.load(Relaxed)),
+            ("messages_empty", self.messages_empty.load(Relaxed)),
             ("contacts_received", self.contacts_received.load(Relaxed)),
             ("contacts_bad", self.contacts_bad.load(Relaxed)),
             ("contacts_added", self.contacts_added.load(Relaxed)),
@@ -350,6 +355,9 @@ impl Service for GpEstimatorService {
                 () = shutdown.wait() => break Ok(()),
                 msg = contacts.recv() => {
                     counters.messages.fetch_add(1, Relaxed);
+                    if msg.points.is_empty() {
+                        counters.messages_empty.fetch_add(1, Relaxed);
+                    }
                     let (points, newest) = valid_points(&msg, &counters);
                     if !points.is_empty() {
                         let mut inbox = shared.lock();
@@ -573,6 +581,24 @@ mod tests {
         while meshes.try_recv().is_some() {}
         tokio::time::sleep(Duration::from_millis(300)).await;
         assert!(meshes.try_recv().is_none(), "a mesh was published without a change");
+
+        // An empty message and a message of contacts identical to a kept one: counted, and
+        // still no new mesh (every copy is merged, the estimate is unchanged).
+        publisher.put(&mut contacts_msg(&[])).await.expect("put");
+        publisher.put(&mut contacts_msg(&[contacts[0]; 5])).await.expect("put");
+        sent_messages += 2;
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while (counters.messages.load(Relaxed) < sent_messages || counters.contacts_merged.load(Relaxed) < 5)
+            && Instant::now() < deadline
+        {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        assert_eq!(counters.messages.load(Relaxed), sent_messages);
+        assert_eq!(counters.messages_empty.load(Relaxed), 1);
+        assert_eq!(counters.contacts_merged.load(Relaxed), 5);
+        assert_eq!(counters.contacts_added.load(Relaxed), contacts.len() as u64);
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(meshes.try_recv().is_none(), "a mesh was published for merged contacts only");
 
         // A trial reset brings the prior back.
         let commands = leader.publisher(&keys::TRIAL_COMMAND, "experiment").await.expect("pub");
