@@ -1,6 +1,6 @@
-//! The grid stage side by side: the narrow band visiting every cell of its unresolved fine
-//! blocks against splitting them into cells (the default), measured alternately in one run,
-//! with the time of the point evaluations alone.
+//! The grid stage side by side: the narrow band visiting every cell of its fine blocks that
+//! may cross against visiting only the cells whose corners are not proven of one sign (the
+//! default), measured alternately in one run, with the time of the point evaluations alone.
 //! `cargo run --release -p teleop-shape --example grid_phases [N] [grid] [iterations]`.
 
 use std::time::Instant;
@@ -47,7 +47,7 @@ fn main() {
         std::hint::black_box(&out);
     }
     println!(
-        "N {n} grid {g}: fine blocks visited whole {:.2} ms ({} samples); cells split {:.2} ms ({} samples), \
+        "N {n} grid {g}: fine blocks visited whole {:.2} ms ({} samples); unproven cells only {:.2} ms ({} samples), \
          of which point evaluation about {:.2} ms",
         summarise(&t_blocks).median_ms,
         evals[0],

@@ -514,7 +514,61 @@ impl FieldEvaluator {
     fn taylor_clamped(&self, c: [f64; 3], h: f64) -> Taylor {
         self.arch.dispatch(TaylorOp { ev: self, c, h })
     }
+
+    /// Proves the sign of μ at the grid samples (xs\[i\], ys\[j\], zs\[k\]), which must lie in the
+    /// box `model` was built for: the model's polynomial at each sample (row by row along x,
+    /// where it is a cubic in one variable), plus the exact prior, ± the model's remainder and
+    /// the rounding margin. Writes, at `i + xs.len()·(j + ys.len()·k)` of `out`,
+    /// [`PROVEN_POSITIVE`], [`PROVEN_NEGATIVE`] or 0 (not proven).
+    ///
+    /// A point bound has none of the box bound's terms in the half extents
+    /// ([`Self::bounds_in`]): it proves at least as much at every sample of the box, for the
+    /// price of a cubic's evaluation and a square root.
+    pub fn classify_samples(&self, model: &BlockModel, xs: &[f64], ys: &[f64], zs: &[f64], out: &mut [u8]) {
+        let slack = model.remainder + self.margin();
+        let (c, g, h, t) = (model.centre, model.grad, model.hess, model.third);
+        let (pc, rho) = (self.prior.center_m, self.prior.radius_m);
+        // P(d) = a0 + a1·dx + a2·dx² + a3·dx³ on a row of fixed (dy, dz); hess: xx xy xz yy
+        // yz zz; third: xxx xxy xxz xyy xyz xzz yyy yyz yzz zzz.
+        let a3 = t[0] / 6.0;
+        let mut slots = out.iter_mut();
+        for &z in zs {
+            let (dz, pz) = (z - c[2], z - pc[2]);
+            for &y in ys {
+                let (dy, py) = (y - c[1], y - pc[1]);
+                let a2 = 0.5 * (h[0] + t[1] * dy + t[2] * dz);
+                let a1 = g[0] + h[1] * dy + h[2] * dz + 0.5 * (t[3] * dy * dy + 2.0 * t[4] * dy * dz + t[5] * dz * dz);
+                let a0 = model.value
+                    + g[1] * dy
+                    + g[2] * dz
+                    + 0.5 * (h[3] * dy * dy + 2.0 * h[4] * dy * dz + h[5] * dz * dz)
+                    + (t[6] * dy * dy * dy
+                        + 3.0 * t[7] * dy * dy * dz
+                        + 3.0 * t[8] * dy * dz * dz
+                        + t[9] * dz * dz * dz)
+                        / 6.0;
+                let yz2 = py * py + pz * pz;
+                for (&x, slot) in xs.iter().zip(slots.by_ref()) {
+                    let (dx, px) = (x - c[0], x - pc[0]);
+                    let kernel_sum = ((a3 * dx + a2) * dx + a1) * dx + a0;
+                    let mean = kernel_sum + (px * px + yz2).sqrt() - rho;
+                    *slot = if mean - slack > 0.0 {
+                        PROVEN_POSITIVE
+                    } else if mean + slack < 0.0 {
+                        PROVEN_NEGATIVE
+                    } else {
+                        0
+                    };
+                }
+            }
+        }
+    }
 }
+
+/// [`FieldEvaluator::classify_samples`]: μ > 0 proven at the sample.
+pub const PROVEN_POSITIVE: u8 = 1;
+/// [`FieldEvaluator::classify_samples`]: μ < 0 proven at the sample.
+pub const PROVEN_NEGATIVE: u8 = 2;
 
 /// r = √(r²) on AVX-512: 14-bit estimate of 1/√(r²), two Newton steps (relative error a few
 /// ulp), then r = r²·(1/r). Returns (r, 1/r); r² = 0 gives (0, 1e150).
@@ -1108,6 +1162,7 @@ mod tests {
             let ev = FieldEvaluator::new(&gp);
             let (lo, hi) = (scene.bounds.min_m, scene.bounds.max_m);
             let mut tight = 0;
+            let (mut proven, mut sampled) = (0, 0);
             for b in 0..400 {
                 let centre: [f64; 3] = [0, 1, 2].map(|a| rng.random_range(lo[a]..hi[a]));
                 let size = [0.002, 0.005, 0.01, 0.03][b % 4];
@@ -1144,6 +1199,37 @@ mod tests {
                 for v in &inner_vals {
                     assert!(sub.lower <= *v && *v <= sub.upper, "N = {n}: sub-box value {v} outside {sub:?}");
                 }
+                // Samples on a 5 × 5 × 5 grid of the box, classified by the same model: every
+                // proven sign is μ's sign there, and where the box bound proves a sign the point
+                // bounds prove it at every sample.
+                #[allow(clippy::cast_precision_loss)]
+                let axis = |a: usize| -> Vec<f64> {
+                    (0..5).map(|i| centre[a] + half[a] * 0.999 * (0.5 * i as f64 - 1.0)).collect()
+                };
+                let (xs, ys, zs) = (axis(0), axis(1), axis(2));
+                let mut classes = vec![0u8; 125];
+                ev.classify_samples(&model, &xs, &ys, &zs, &mut classes);
+                let (xr, yr) = (&xs, &ys);
+                let grid_points: Vec<[f64; 3]> =
+                    zs.iter().flat_map(|&z| yr.iter().flat_map(move |&y| xr.iter().map(move |&x| [x, y, z]))).collect();
+                let mut grid_vals = vec![0.0; grid_points.len()];
+                ev.values(&grid_points, &mut grid_vals);
+                for ((class, v), x) in classes.iter().zip(&grid_vals).zip(&grid_points) {
+                    match *class {
+                        PROVEN_POSITIVE => assert!(*v > 0.0, "N = {n}: μ({x:?}) = {v} proven positive"),
+                        PROVEN_NEGATIVE => assert!(*v < 0.0, "N = {n}: μ({x:?}) = {v} proven negative"),
+                        other => assert_eq!(other, 0),
+                    }
+                }
+                let model_bounds = ev.bounds_in(&model, centre, half);
+                if model_bounds.lower > 1e-12 {
+                    assert!(classes.iter().all(|c| *c == PROVEN_POSITIVE), "N = {n}: the box bound proves more");
+                }
+                if model_bounds.upper < -1e-12 {
+                    assert!(classes.iter().all(|c| *c == PROVEN_NEGATIVE), "N = {n}: the box bound proves more");
+                }
+                proven += classes.iter().filter(|c| **c != 0).count();
+                sampled += classes.len();
                 let spread = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max)
                     - vals.iter().copied().fold(f64::INFINITY, f64::min);
                 if bounds.upper - bounds.lower < 3.0 * spread + 1e-6 {
@@ -1155,6 +1241,9 @@ mod tests {
             // of the samples. (A short R takes the clamped, second-order path.)
             if radius.is_none() {
                 assert!(tight > 100, "N = {n}: only {tight} of 400 enclosures tight");
+                // Most samples of these boxes are far from the surface: the point bounds
+                // prove them.
+                assert!(2 * proven > sampled, "N = {n}: {proven} of {sampled} samples proven");
             }
         }
     }

@@ -2,10 +2,10 @@
 //! zero level set with a proof that the skipped cells cannot produce triangles.
 //!
 //! Marching cubes emits triangles only in cells whose eight corners are not all of one class
-//! (inside: μ < 0). The narrow band therefore skips any block of cells for which it can prove
-//! that μ has one class at every sample of the block, and evaluates every sample of the
-//! remaining blocks exactly as dense sampling does (same function, same point formula). The
-//! mesh is then the dense mesh, bit for bit.
+//! (inside: μ < 0). The narrow band therefore skips any cell whose eight corners it can prove
+//! to be of one class, and evaluates every corner of the remaining cells exactly as dense
+//! sampling does (same function, same point formula). The mesh is then the dense mesh, bit
+//! for bit.
 //!
 //! The proof for a block (centre c, half extents e, half diagonal h = |e|) splits
 //! μ = m + Σ αᵢ kᵢ and bounds each part over the block:
@@ -25,23 +25,26 @@
 //! A plain Lipschitz bound (|∇μ| ≤ 1 + 1.5/R·Σ|αᵢ|) is useless here: Σ|αᵢ| is 100–200 for a
 //! box, so it would prove nothing at any block size. The Taylor model cancels what the
 //! weights cancel. Blocks are tested at 8 then 4 cells on a side, each with one pass over
-//! the contacts; each model, re-expanded about its children's centres, first screens them
-//! without another pass; the 2-cell blocks, and then the cells of the unresolved ones (the
-//! unit marching cubes visits), are decided that way only. Only the corners of the visited
+//! the contacts; an 8-cell block's model, re-expanded about its children's centres, first
+//! screens them without another pass. A 4-cell block that may cross then proves what it can
+//! at its 125 samples, point by point: its polynomial at the sample (a cubic along each grid
+//! row), the prior exactly, ± the model's remainder. A point bound has none of the box
+//! bound's terms in the half extents, so it proves at least what bounding each cell's box
+//! with the same model would (the previous scheme: 2-cell blocks, then cells), for a cubic's
+//! evaluation per sample instead of a polynomial shift and a box bound per cell. A cell is
+//! visited unless its eight corners are proven of one sign; only the corners of the visited
 //! cells are evaluated.
 
 use rayon::prelude::*;
 
 use crate::{
-    eval::{BlockModel, BoundOrder, FieldEvaluator},
+    eval::{BlockModel, BoundOrder, FieldEvaluator, PROVEN_NEGATIVE, PROVEN_POSITIVE},
     grid::GridSpec,
 };
 
-/// Cells per side of the blocks marching cubes visits.
-const FINE: usize = 2;
-/// Block sizes tested, coarse to fine: each level tests only the children of the blocks the
-/// level above could not resolve; the last level's blocks are split into cells.
-const LEVELS: [usize; 3] = [8, 4, FINE];
+/// Block sizes (cells per side), coarse to fine: each level's blocks are the children of the
+/// blocks the level above could not resolve. The last level's models classify their samples.
+const LEVELS: [usize; 2] = [8, 4];
 
 /// Which cells marching cubes must visit: a flag per cell.
 #[derive(Debug, Clone)]
@@ -73,12 +76,14 @@ impl ActiveCells {
 /// Counters of one sampling.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SamplingStats {
+    /// Blocks of the first level (8 cells on a side), and those that may cross.
     pub coarse_blocks: usize,
     pub coarse_unresolved: usize,
+    /// Blocks of the last level (4 cells on a side) that got a model, and those that may cross.
     pub fine_blocks_tested: usize,
     pub fine_active: usize,
-    /// Cells of the active fine blocks the same models could not resolve either: the cells
-    /// marching cubes visits, whose corners are the samples evaluated.
+    /// Cells of the active fine blocks whose corners their models could not prove of one
+    /// sign: the cells marching cubes visits, whose corners are the samples evaluated.
     pub cells_active: usize,
     pub points_evaluated: usize,
 }
@@ -91,10 +96,6 @@ pub struct SampledField {
     pub active: ActiveCells,
     pub stats: SamplingStats,
 }
-
-/// Marks a cell (rather than a fine block) in the last level's output; grid coordinates are
-/// far below this bit.
-const CELL_TAG: usize = 1 << (usize::BITS - 2);
 
 /// Points per rayon task: large enough to amortise the dispatch, small enough to balance.
 const CHUNK: usize = 256;
@@ -159,8 +160,9 @@ pub fn sample_narrow_band(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField 
     sample_narrow_band_with(ev, grid, true)
 }
 
-/// [`sample_narrow_band`], optionally without the last split of the fine blocks into cells
-/// (every cell of an unresolved fine block visited): the benchmark's side-by-side reference.
+/// [`sample_narrow_band`], optionally without the last step (every cell of a last-level
+/// block that may cross visited, none proven by its samples): the benchmark's side-by-side
+/// reference.
 #[must_use]
 pub fn sample_narrow_band_with(ev: &FieldEvaluator, grid: &GridSpec, split_cells: bool) -> SampledField {
     let cells = grid.cells();
@@ -169,10 +171,10 @@ pub fn sample_narrow_band_with(ev: &FieldEvaluator, grid: &GridSpec, split_cells
         (0..nt[2]).flat_map(|k| (0..nt[1]).flat_map(move |j| (0..nt[0]).map(move |i| [i, j, k]))).collect();
     let mut tested = [0; LEVELS.len()];
     let mut unresolved_counts = [0; LEVELS.len()];
-    let mut active_cells: Vec<[usize; 3]> = Vec::new();
-    for (level, &size) in LEVELS.iter().enumerate() {
+    let last = LEVELS.len() - 1;
+    for level in 0..last {
+        let (size, child) = (LEVELS[level], LEVELS[level + 1]);
         tested[level] = candidates.len();
-        let child = LEVELS[level + 1];
         let per = size / child;
         let nb = cells.map(|c| c.div_ceil(child));
         let children = |b: [usize; 3]| {
@@ -185,7 +187,7 @@ pub fn sample_narrow_band_with(ev: &FieldEvaluator, grid: &GridSpec, split_cells
         };
         // Each block's model also screens its children (re-expanded, no pass over the
         // contacts): only the children it cannot resolve go on, to be tested with their own
-        // model at the next level or, at the last, to be sampled.
+        // model at the next level.
         let per_block: Vec<Option<Vec<[usize; 3]>>> = candidates
             .par_iter()
             .map(|b| {
@@ -195,46 +197,37 @@ pub fn sample_narrow_band_with(ev: &FieldEvaluator, grid: &GridSpec, split_cells
                 if !may_cross_in(ev, &model, centre, half) {
                     return None;
                 }
-                let unresolved = children(*b).filter(|f| {
-                    let (lo, hi) = block_cells(grid, *f, child);
-                    let (centre, half) = sample_box(grid, lo, hi);
-                    may_cross_in(ev, &model, centre, half)
-                });
-                if child != FINE {
-                    return Some(unresolved.collect());
-                }
-                // Last level: the unresolved fine blocks go on as their unresolved cells,
-                // screened by the same model (the samples of a resolved cell are needed
-                // only if a neighbouring cell is visited).
-                let mut out = Vec::new();
-                for f in unresolved {
-                    out.push(f);
-                    let (lo, hi) = block_cells(grid, f, FINE);
-                    for k in lo[2]..hi[2] {
-                        for j in lo[1]..hi[1] {
-                            for i in lo[0]..hi[0] {
-                                let (centre, half) = sample_box(grid, [i, j, k], [i + 1, j + 1, k + 1]);
-                                if !split_cells || may_cross_in(ev, &model, centre, half) {
-                                    out.push([i, j, k].map(|c| c | CELL_TAG));
-                                }
-                            }
-                        }
-                    }
-                }
-                Some(out)
+                Some(
+                    children(*b)
+                        .filter(|f| {
+                            let (lo, hi) = block_cells(grid, *f, child);
+                            let (centre, half) = sample_box(grid, lo, hi);
+                            may_cross_in(ev, &model, centre, half)
+                        })
+                        .collect(),
+                )
             })
             .collect();
         unresolved_counts[level] = per_block.iter().filter(|u| u.is_some()).count();
         candidates = per_block.into_iter().flatten().flatten().collect();
-        if child == FINE {
-            tested[level + 1] = unresolved_counts[level] * per * per * per;
-            let (cells_found, blocks): (Vec<[usize; 3]>, Vec<[usize; 3]>) =
-                candidates.drain(..).partition(|c| c[0] & CELL_TAG != 0);
-            unresolved_counts[level + 1] = blocks.len();
-            active_cells = cells_found.into_iter().map(|c| c.map(|v| v & !CELL_TAG)).collect();
-            break;
-        }
     }
+    // Last level: each block that may cross proves the sign of μ at its samples with its own
+    // model; marching cubes visits the cells whose eight corners are not proven of one sign.
+    tested[last] = candidates.len();
+    let per_block: Vec<Option<Vec<[usize; 3]>>> = candidates
+        .par_iter()
+        .map(|b| {
+            let (lo, hi) = block_cells(grid, *b, LEVELS[last]);
+            let (centre, half) = sample_box(grid, lo, hi);
+            let model = ev.block_model(centre, half, BoundOrder::Third);
+            if !may_cross_in(ev, &model, centre, half) {
+                return None;
+            }
+            Some(if split_cells { unproven_cells(ev, grid, &model, lo, hi) } else { cells_of(lo, hi) })
+        })
+        .collect();
+    unresolved_counts[last] = per_block.iter().filter(|u| u.is_some()).count();
+    let active_cells: Vec<[usize; 3]> = per_block.into_iter().flatten().flatten().collect();
     let mut active = vec![false; cells[0] * cells[1] * cells[2]];
     let mut needed = vec![false; grid.len()];
     for c in &active_cells {
@@ -256,10 +249,57 @@ pub fn sample_narrow_band_with(ev: &FieldEvaluator, grid: &GridSpec, split_cells
         stats: SamplingStats {
             coarse_blocks: tested[0],
             coarse_unresolved: unresolved_counts[0],
-            fine_blocks_tested: tested[LEVELS.len() - 1],
-            fine_active: unresolved_counts[LEVELS.len() - 1],
+            fine_blocks_tested: tested[last],
+            fine_active: unresolved_counts[last],
             cells_active: active_cells.len(),
             points_evaluated: indices.len(),
         },
     }
+}
+
+/// Every cell of the cell range [lo, hi).
+fn cells_of(lo: [usize; 3], hi: [usize; 3]) -> Vec<[usize; 3]> {
+    (lo[2]..hi[2]).flat_map(|k| (lo[1]..hi[1]).flat_map(move |j| (lo[0]..hi[0]).map(move |i| [i, j, k]))).collect()
+}
+
+/// The cells of [lo, hi) whose eight corners `model` (built for the box of their samples)
+/// does not prove of one sign: those where marching cubes may emit triangles.
+fn unproven_cells(
+    ev: &FieldEvaluator,
+    grid: &GridSpec,
+    model: &BlockModel,
+    lo: [usize; 3],
+    hi: [usize; 3],
+) -> Vec<[usize; 3]> {
+    let axis = |a: usize| -> Vec<f64> {
+        (lo[a]..=hi[a])
+            .map(|i| {
+                let mut ijk = [0; 3];
+                ijk[a] = i;
+                grid.point(ijk[0], ijk[1], ijk[2])[a]
+            })
+            .collect()
+    };
+    let (xs, ys, zs) = (axis(0), axis(1), axis(2));
+    let (nx, ny) = (xs.len(), ys.len());
+    let mut classes = vec![0u8; nx * ny * zs.len()];
+    ev.classify_samples(model, &xs, &ys, &zs, &mut classes);
+    let at = |i: usize, j: usize, k: usize| classes[i + nx * (j + ny * k)];
+    let mut out = Vec::new();
+    for k in 0..zs.len() - 1 {
+        for j in 0..ny - 1 {
+            for i in 0..nx - 1 {
+                let (mut all_pos, mut all_neg) = (true, true);
+                for c in 0..8 {
+                    let class = at(i + (c & 1), j + (c >> 1 & 1), k + (c >> 2));
+                    all_pos &= class == PROVEN_POSITIVE;
+                    all_neg &= class == PROVEN_NEGATIVE;
+                }
+                if !(all_pos || all_neg) {
+                    out.push([lo[0] + i, lo[1] + j, lo[2] + k]);
+                }
+            }
+        }
+    }
+    out
 }

@@ -221,7 +221,7 @@ fn narrow_band_mesh_equals_dense_mesh() {
 }
 
 #[test]
-fn splitting_fine_blocks_into_cells_keeps_the_mesh_and_evaluates_less() {
+fn visiting_only_unproven_cells_keeps_the_mesh_and_evaluates_less() {
     let object = BoxObject::paper_o1([0.0, 0.0], 0.0);
     let prior = SpherePrior::new([0.0, 0.0, 0.0], 0.12).expect("prior");
     let bounds = Bounds3::new([-0.15, -0.15, 0.0], [0.15, 0.15, 0.2]).expect("bounds");
