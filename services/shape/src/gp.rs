@@ -350,19 +350,17 @@ impl GpSurface {
                 par,
             );
         }
-        // Schur complement S = K22 + dI − WᵀW.
-        let mut s = kernel_block(new, new, kernel);
+        // Schur complement S = K22 + dI − WᵀW, built and factored where the new diagonal
+        // block will stay: rows n..n+b of the capacity matrix are past the factor, so a
+        // failure leaves the factor as it was.
+        let mut block = self.chol.as_mut().submatrix_mut(n, n, b, b);
+        kernel_block_into(new, new, kernel, block.as_mut());
         for i in 0..b {
-            s[(i, i)] += diag;
+            block[(i, i)] += diag;
         }
         if n > 0 {
-            faer::linalg::matmul::matmul(s.as_mut(), faer::Accum::Add, w.transpose(), w.as_ref(), -1.0, Par::Seq);
+            faer::linalg::matmul::matmul(block.as_mut(), faer::Accum::Add, w.transpose(), w.as_ref(), -1.0, Par::Seq);
         }
-        // The new diagonal block is factored where it will stay: rows n..n+b of the
-        // capacity matrix are past the factor, so a failure leaves the factor as it was.
-        let mut block = self.chol.as_mut().submatrix_mut(n, n, b, b);
-        block.fill(0.0);
-        block.copy_from_triangular_lower(s.as_ref());
         factor_in_place(block, new, diag)?;
         // Commit: rows n..n+b (column-major copies; the upper triangle stays zero).
         self.chol.as_mut().submatrix_mut(n, 0, b, n).copy_from(w.transpose());
@@ -500,19 +498,34 @@ impl GpSurface {
 
 /// K(a, b) as an |a| × |b| matrix, built column by column with the SIMD evaluator.
 fn kernel_block(a: &[[f64; 3]], b: &[[f64; 3]], kernel: ThinPlate) -> Mat<f64> {
-    let (m, n) = (a.len(), b.len());
-    if m == 0 || n == 0 {
-        return Mat::zeros(m, n);
+    let mut out = Mat::zeros(a.len(), b.len());
+    kernel_block_into(a, b, kernel, out.as_mut());
+    out
+}
+
+/// Columns of [`kernel_block_into`] per task: a task's kernel columns (1000 contacts: 0.5 MB)
+/// stay in L2 until copied into place.
+const KERNEL_BLOCK_COLUMNS: usize = 64;
+
+/// K(a, b) written into `out` (|a| × |b|, e.g. a block of the factor's storage, so that a
+/// bulk fit builds its kernel matrix where it is factored instead of in a copy).
+fn kernel_block_into(a: &[[f64; 3]], b: &[[f64; 3]], kernel: ThinPlate, out: MatMut<'_, f64>) {
+    let m = a.len();
+    if m == 0 || b.is_empty() {
+        return;
     }
     let ones = vec![1.0; m];
     // The prior is irrelevant to kernel columns.
     let prior = SpherePrior { center_m: [0.0; 3], radius_m: 1.0 };
     let ev = FieldEvaluator::from_parts(a, &ones, prior, kernel.radius_m());
     let stride = ev.column_stride();
-    let mut buf = vec![0.0; stride * n];
-    buf.par_chunks_mut(stride * 64).zip(b.par_chunks(64)).for_each(|(c, x)| ev.kernel_columns(x, c));
-    let view = faer::MatRef::from_column_major_slice_with_stride(&buf, m, n, stride);
-    view.to_owned()
+    out.par_col_chunks_mut(KERNEL_BLOCK_COLUMNS).zip(b.par_chunks(KERNEL_BLOCK_COLUMNS)).for_each(|(mut dst, x)| {
+        let mut buf = vec![0.0; stride * x.len()];
+        ev.kernel_columns(x, &mut buf);
+        for (j, column) in buf.chunks_exact(stride).enumerate() {
+            dst.as_mut().col_mut(j).copy_from(faer::ColRef::from_slice(&column[..m]));
+        }
+    });
 }
 
 /// A cheap necessary condition for |p − q| < spacing (squared distances, a hair wide), so
@@ -523,8 +536,8 @@ fn within_spacing_hint(p: [f64; 3], q: [f64; 3], spacing: f64) -> bool {
     d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < spacing * spacing * (1.0 + 1e-9)
 }
 
-/// Cholesky, in place, of the Schur complement held in the lower triangle of `s` (zero
-/// above); errors name the offending contact. Small blocks (the usual few contacts) by the
+/// Cholesky, in place, of the Schur complement held in the lower triangle of `s` (the upper
+/// triangle is ignored, and zero on success); errors name the offending contact. Small blocks (the usual few contacts) by the
 /// textbook loop, large ones (a bulk fit) by faer's blocked factorisation.
 fn factor_in_place(mut s: MatMut<'_, f64>, new: &[[f64; 3]], diag: f64) -> Result<(), ShapeError> {
     let b = s.nrows();
@@ -566,6 +579,9 @@ fn factor_in_place(mut s: MatMut<'_, f64>, new: &[[f64; 3]], diag: f64) -> Resul
             }
             s[(i, j)] = v / d;
         }
+    }
+    for j in 1..b {
+        s.as_mut().col_mut(j).subrows_mut(0, j).fill(0.0);
     }
     Ok(())
 }
