@@ -34,6 +34,13 @@
 //! evaluation per sample instead of a polynomial shift and a box bound per cell. A cell is
 //! visited unless its eight corners are proven of one sign; only the corners of the visited
 //! cells are evaluated.
+//!
+//! Tried and measured against this: giving each 2-cell child with open samples a model of its
+//! own (one more pass over the contacts) cuts the samples evaluated by two thirds at N = 1000
+//! (28.7 k → 9.5 k; the cells that actually cross have 6.2 k corners), but a third-order model
+//! costs about five evaluations of μ, and side by side the grid stage was ×1.2 at N = 300 and
+//! ×1.0 at N = 1000. Children modelled from the parent's far part and their near contacts only
+//! (no full pass) stay loose: the far part's remainder keeps the parent's h⁴.
 
 use rayon::prelude::*;
 
@@ -164,7 +171,7 @@ pub fn sample_narrow_band(ev: &FieldEvaluator, grid: &GridSpec) -> SampledField 
 /// block that may cross visited, none proven by its samples): the benchmark's side-by-side
 /// reference.
 #[must_use]
-pub fn sample_narrow_band_with(ev: &FieldEvaluator, grid: &GridSpec, split_cells: bool) -> SampledField {
+pub fn sample_narrow_band_with(ev: &FieldEvaluator, grid: &GridSpec, prove_samples: bool) -> SampledField {
     let cells = grid.cells();
     let nt = cells.map(|c| c.div_ceil(LEVELS[0]));
     let mut candidates: Vec<[usize; 3]> =
@@ -223,7 +230,7 @@ pub fn sample_narrow_band_with(ev: &FieldEvaluator, grid: &GridSpec, split_cells
             if !may_cross_in(ev, &model, centre, half) {
                 return None;
             }
-            Some(if split_cells { unproven_cells(ev, grid, &model, lo, hi) } else { cells_of(lo, hi) })
+            Some(if prove_samples { unproven_cells(ev, grid, &model, lo, hi) } else { cells_of(lo, hi) })
         })
         .collect();
     unresolved_counts[last] = per_block.iter().filter(|u| u.is_some()).count();

@@ -231,14 +231,14 @@ fn visiting_only_unproven_cells_keeps_the_mesh_and_evaluates_less() {
     gp.add_batch(&object.sample_touchable(200, 11));
     let ev = FieldEvaluator::new(&gp);
     let whole = narrowband::sample_narrow_band_with(&ev, &grid, false);
-    let split = narrowband::sample_narrow_band_with(&ev, &grid, true);
+    let proven = narrowband::sample_narrow_band_with(&ev, &grid, true);
     let mut ws = McWorkspace::default();
-    let (a, b) = (mc::extract(&grid, &whole, &mut ws), mc::extract(&grid, &split, &mut ws));
+    let (a, b) = (mc::extract(&grid, &whole, &mut ws), mc::extract(&grid, &proven, &mut ws));
     assert!(a.triangles.len() > 1000);
     assert_eq!(a.vertices, b.vertices);
     assert_eq!(a.triangles, b.triangles);
-    assert!(split.stats.cells_active < whole.stats.cells_active, "{:?} / {:?}", split.stats, whole.stats);
-    assert!(split.stats.points_evaluated < whole.stats.points_evaluated);
+    assert!(proven.stats.cells_active < whole.stats.cells_active, "{:?} / {:?}", proven.stats, whole.stats);
+    assert!(proven.stats.points_evaluated < whole.stats.points_evaluated);
 }
 
 #[test]
