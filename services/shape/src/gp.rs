@@ -537,8 +537,9 @@ fn within_spacing_hint(p: [f64; 3], q: [f64; 3], spacing: f64) -> bool {
 }
 
 /// Cholesky, in place, of the Schur complement held in the lower triangle of `s` (the upper
-/// triangle is ignored, and zero on success); errors name the offending contact. Small blocks (the usual few contacts) by the
-/// textbook loop, large ones (a bulk fit) by faer's blocked factorisation.
+/// triangle is ignored, and zero on success); errors name the offending contact. Small
+/// blocks (the usual few contacts) by the textbook loop, large ones (a bulk fit) by faer's
+/// blocked factorisation.
 fn factor_in_place(mut s: MatMut<'_, f64>, new: &[[f64; 3]], diag: f64) -> Result<(), ShapeError> {
     let b = s.nrows();
     // A pivot below this is rounding noise: the point is (numerically) already explained.
