@@ -128,8 +128,15 @@ try {
     const s = window.__vr;
     const c = s.prior.center, r = s.prior.radius, t = s.target.position;
     const tc = s.hello.scene.table_center_m, th = s.hello.scene.table_height_m, ts = s.hello.scene.table_size_m;
+    // The hemisphere's screen box: the arm's translucent links can stand in front of any one
+    // point of it (seen once: the sample above its centre read 'other'), never of all of it.
+    const xs = [], ys = [];
+    for (const dx of [-r, r]) for (const dy of [-r, r]) for (const dz of [0, r]) {
+      const p = s.project([c[0] + dx, c[1] + dy, c[2] + dz]);
+      xs.push(p.x); ys.push(p.y);
+    }
     return {
-      hemisphere: s.project([c[0], c[1], c[2] + 0.6 * r]),
+      hemisphere: { x0: Math.min(...xs), y0: Math.min(...ys), x1: Math.max(...xs), y1: Math.max(...ys) },
       target: s.project([t[0], t[1], t[2] + 0.002]),
       // A table point away from the hemisphere, the target, the arm and the panels: from the
       // configured eye the status panel hangs over the far right of the table (-y) and the arm
@@ -139,7 +146,9 @@ try {
   });
   const shot1 = await page.screenshot({ path: join(artifacts, 'scene-prior.png') });
   const c1 = await sampleColours(analyser, shot1, points);
-  check('screenshot: red at the hemisphere', share(c1.at.hemisphere, 'red') > 0.3, JSON.stringify(c1.at.hemisphere));
+  // Nothing else is red at this point (the mesh is hidden, checked above): a tenth of the box
+  // red is the hemisphere even half behind the arm (unobstructed it is about half the box).
+  check('screenshot: red at the hemisphere', share(c1.at.hemisphere, 'red') > 0.1, JSON.stringify(c1.at.hemisphere));
   check('screenshot: green at the target', share(c1.at.target, 'green') > 0.3, JSON.stringify(c1.at.target));
   check('screenshot: grey at the table', share(c1.at.table, 'grey') > 0.5, JSON.stringify(c1.at.table));
   check('screenshot: the robot is drawn (semi-transparent grey-blue pixels beyond the table)', (c1.whole.other || 0) > 2000, JSON.stringify(c1.whole));
@@ -150,8 +159,11 @@ try {
     const m = window.__vr.mesh;
     // Low enough that some of the mesh is clearly blue: the first meshes after a contact only
     // dip to ~0.25 (the mesh has not yet reached the contacts), and a loaded machine can take
-    // its screenshot at exactly that moment.
-    return m.visible && !m.isPrior && m.revision > rev0 + 2 && m.varianceMin < 0.1 && m.varianceMax > 0.7 && !window.__vr.prior.visible;
+    // its screenshot at exactly that moment. At least two uploads, so that the reuse of the
+    // buffers can be judged: with no mesh before (rev0 = -1) the first contact mesh (revision
+    // 2) passes the revision test alone, and a busy machine can fold enough contacts into it
+    // for the variance test too.
+    return m.visible && !m.isPrior && m.revision > rev0 + 2 && m.uploads >= 2 && m.varianceMin < 0.1 && m.varianceMax > 0.7 && !window.__vr.prior.visible;
   }, rev0, 90_000);
   s = await page.evaluate(() => window.__vr);
   check('mesh replaced the prior hemisphere', s.mesh.visible && !s.prior.visible, `revision ${s.mesh.revision}, ${s.mesh.triangles} triangles`);
