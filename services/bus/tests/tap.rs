@@ -22,6 +22,22 @@ async fn until(what: &str, mut done: impl FnMut() -> bool) {
     }
 }
 
+/// A raw subscriber on every session's tap: each batch decoded, with the key it came on.
+async fn tap_batches(bus: &Bus) -> (zenoh::pubsub::Subscriber<()>, Arc<Mutex<Vec<(String, v1::TapBatch)>>>) {
+    let batches: Arc<Mutex<Vec<(String, v1::TapBatch)>>> = Arc::default();
+    let sink = Arc::clone(&batches);
+    let subscriber = bus
+        .session()
+        .declare_subscriber(keys::TAP_ALL)
+        .callback(move |s| {
+            let batch = v1::TapBatch::decode(s.payload().to_bytes().as_ref()).expect("a batch decodes");
+            sink.lock().expect("lock").push((s.key_expr().as_str().to_owned(), batch));
+        })
+        .await
+        .expect("tap sub");
+    (subscriber, batches)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_session_batches_its_publications_only_for_tap_subscribers() {
     let port = free_loopback_port().expect("port");
@@ -47,17 +63,7 @@ async fn a_session_batches_its_publications_only_for_tap_subscribers() {
     .await;
     assert!(!leader.tap_stats().listening, "a teleop/** subscriber is not a tap subscriber");
 
-    let batches: Arc<Mutex<Vec<(String, v1::TapBatch)>>> = Arc::default();
-    let sink = Arc::clone(&batches);
-    let taps = follower
-        .session()
-        .declare_subscriber(keys::TAP_ALL)
-        .callback(move |s| {
-            let batch = v1::TapBatch::decode(s.payload().to_bytes().as_ref()).expect("a batch decodes");
-            sink.lock().expect("lock").push((s.key_expr().as_str().to_owned(), batch));
-        })
-        .await
-        .expect("tap sub");
+    let (taps, batches) = tap_batches(&follower).await;
     until("the leader's tap sees the subscriber", || leader.tap_stats().listening).await;
 
     let mut sent = Vec::new();
@@ -111,17 +117,10 @@ async fn a_clean_close_sends_what_the_tap_holds() {
     let port = free_loopback_port().expect("port");
     let follower = Bus::open(Site::Follower, &BusConfig::loopback_listener(port)).await.expect("follower");
     let leader = Bus::open(Site::Leader, &BusConfig::loopback_connector(port)).await.expect("leader");
-    let entries: Arc<Mutex<Vec<v1::TapEntry>>> = Arc::default();
-    let sink = Arc::clone(&entries);
-    let _taps = follower
-        .session()
-        .declare_subscriber(keys::TAP_ALL)
-        .callback(move |s| {
-            let batch = v1::TapBatch::decode(s.payload().to_bytes().as_ref()).expect("a batch decodes");
-            sink.lock().expect("lock").extend(batch.entries);
-        })
-        .await
-        .expect("tap sub");
+    let (_taps, batches) = tap_batches(&follower).await;
+    let entries = || -> Vec<v1::TapEntry> {
+        batches.lock().expect("lock").iter().flat_map(|(_, b)| b.entries.iter().cloned()).collect()
+    };
     until("the leader's tap sees the subscriber", || leader.tap_stats().listening).await;
     let state = leader.publisher(&keys::HAPTIC_DEVICE_STATE, "haptics").await.expect("pub");
     // A burst well inside one batch interval, then the session closes at once.
@@ -129,10 +128,8 @@ async fn a_clean_close_sends_what_the_tap_holds() {
         state.put_blocking(&mut v1::HapticDeviceState::default()).expect("put");
     }
     leader.close().await.expect("closes");
-    until("the burst arrives", || entries.lock().expect("lock").len() >= 100).await;
-    let seqs: Vec<u64> = entries
-        .lock()
-        .expect("lock")
+    until("the burst arrives", || entries().len() >= 100).await;
+    let seqs: Vec<u64> = entries()
         .iter()
         .map(|e| v1::HapticDeviceState::decode(e.payload.as_slice()).expect("decodes").header.expect("header").seq)
         .collect();
